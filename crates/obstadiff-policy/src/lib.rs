@@ -1,0 +1,1 @@
+//! ObstaDiff policies (in progress).

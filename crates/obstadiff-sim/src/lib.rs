@@ -1,0 +1,1 @@
+//! Simulated greenhouse for ObstaDiff (in progress).
