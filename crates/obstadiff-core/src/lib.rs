@@ -14,6 +14,7 @@ pub mod frame;
 pub mod metrics;
 pub mod policy;
 pub mod pose;
+pub mod sampler;
 pub mod switching;
 pub mod target_state;
 pub mod tob;
