@@ -1,1 +1,84 @@
-fn main() {}
+//! The `obstadiff` command line: every pipeline of the project behind one binary.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cmd;
+mod config;
+mod npy;
+mod viz;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "obstadiff",
+    version,
+    about = "Obstacle-aware diffusion policy for cluttered-scene manipulation: data, training, benchmark, evaluation"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// Arguments of a subcommand that is not built yet.
+#[derive(Debug, clap::Args)]
+struct Pending {
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+    args: Vec<String>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Collect demonstrations on the quick preset, train ObstaDiff, evaluate, print the table.
+    Quickstart(Pending),
+    /// Collect expert demonstrations and the replay library in the simulated greenhouse.
+    Collect(Pending),
+    /// Inspect or render a dataset.
+    Dataset(Pending),
+    /// Train a policy (obstadiff, dp-rgb, dp-rgbd, dp-tob, act-rgb, act-tob).
+    Train(Pending),
+    /// Evaluate a trained run on the TPG/OLG/TAG trial sets.
+    Eval(Pending),
+    /// Train and evaluate all six methods: the Table 1 analogue.
+    Reproduce(Pending),
+    /// Simulator: list trial scenes, render a trial.
+    Sim(Pending),
+    /// Build the TOB observation of one RGB-D frame from its detections.
+    Tob(cmd::tob::TobArgs),
+    /// Measure policy speed on this machine.
+    Bench(Pending),
+}
+
+impl Command {
+    fn name(&self) -> &'static str {
+        match self {
+            Command::Quickstart(_) => "quickstart",
+            Command::Collect(_) => "collect",
+            Command::Dataset(_) => "dataset",
+            Command::Train(_) => "train",
+            Command::Eval(_) => "eval",
+            Command::Reproduce(_) => "reproduce",
+            Command::Sim(_) => "sim",
+            Command::Tob(_) => "tob",
+            Command::Bench(_) => "bench",
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Tob(args) => cmd::tob::run(args),
+        other => {
+            eprintln!("obstadiff {}: not built yet", other.name());
+            return ExitCode::from(2);
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
