@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 mod cmd;
 mod config;
 mod npy;
+mod report;
 mod runtime;
 mod viz;
 
