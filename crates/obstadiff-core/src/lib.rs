@@ -7,6 +7,7 @@
 //! a learned detector or another policy is one more implementation of a trait.
 
 pub mod config;
+pub mod dataset;
 pub mod detection;
 pub mod env;
 pub mod error;
