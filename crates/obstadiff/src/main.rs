@@ -4,6 +4,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod charts;
 mod cmd;
 mod config;
 mod npy;
