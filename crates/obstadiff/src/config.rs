@@ -4,8 +4,12 @@
 
 use std::path::Path;
 
+use anyhow::ensure;
 use anyhow::{Context, Result};
+use obstadiff_core::switching::ReplayMode;
 use obstadiff_core::{SwitchParams, TargetStateParams, TobParams};
+use obstadiff_sim::SimConfig;
+use obstadiff_sim::detector::DetectorConfig;
 use serde::{Deserialize, Serialize};
 
 const QUICK: &str = include_str!("../../../configs/quick.toml");
@@ -25,6 +29,37 @@ pub struct Config {
     pub switch: SwitchParams,
     #[serde(default)]
     pub depth: DepthConfig,
+    #[serde(default)]
+    pub sim: SimConfig,
+    #[serde(default)]
+    pub detector: DetectorConfig,
+    #[serde(default)]
+    pub eval: EvalConfig,
+}
+
+/// The closed loop at evaluation.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Actions executed from each predicted chunk before re-planning (paper: 8).
+    pub n_action_steps: usize,
+    /// `false` = the no-switch ablation: the alignment policy runs alone.
+    pub switching: bool,
+    /// Replay the interaction relative to the pose at the switch, or as recorded.
+    pub replay_mode: ReplayMode,
+    /// Seed of the simulated detector's errors (mixed with each trial's id).
+    pub seed: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            n_action_steps: 8,
+            switching: true,
+            replay_mode: ReplayMode::Relative,
+            seed: 0,
+        }
+    }
 }
 
 /// Depth preprocessing before the TOB observation is built.
@@ -56,7 +91,27 @@ impl Config {
                 path.to_string(),
             ),
         };
-        Ok(obstadiff_core::config::resolve(&text, &origin, overrides)?)
+        let cfg: Config = obstadiff_core::config::resolve(&text, &origin, overrides)?;
+        cfg.validate().with_context(|| origin.clone())?;
+        Ok(cfg)
+    }
+
+    /// Cross-section checks that no single section can make.
+    fn validate(&self) -> Result<()> {
+        self.sim.validate()?;
+        self.detector.validate()?;
+        let (w, h) = (
+            f64::from(self.sim.image_width),
+            f64::from(self.sim.image_height),
+        );
+        ensure!(
+            self.switch.image_width == w && self.switch.image_height == h,
+            "switch.image_width/height ({}×{}) must equal the camera image sim.image_width/height ({w}×{h}): \
+             the switching rule normalises pixel errors by the image size",
+            self.switch.image_width,
+            self.switch.image_height
+        );
+        Ok(())
     }
 
     /// Writes the resolved config, atomically.
@@ -80,6 +135,18 @@ mod tests {
         assert_eq!(p.switch, SwitchParams::default());
         assert!(Config::load("quick", &["tob.widht=3".into()]).is_err());
         assert!(Config::load("/nonexistent.toml", &[]).is_err());
+        let e = Config::load("quick", &["sim.image_width=320".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("switch.image_width"), "{e:#}");
+        assert!(
+            Config::load(
+                "quick",
+                &[
+                    "sim.image_width=320".into(),
+                    "switch.image_width=320".into()
+                ]
+            )
+            .is_ok()
+        );
     }
 
     #[test]

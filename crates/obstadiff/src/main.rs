@@ -7,9 +7,11 @@ use clap::{Parser, Subcommand};
 mod charts;
 mod cmd;
 mod config;
+mod eval;
 mod npy;
 mod report;
 mod runtime;
+mod scene_view;
 mod viz;
 
 #[derive(Debug, Parser)]
