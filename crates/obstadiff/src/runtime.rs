@@ -188,7 +188,8 @@ impl<'a> Runtime<'a> {
         let first = n_obs.saturating_sub(1);
         let need = first + p.n_action_steps;
         let mut switch = BottleneckSwitch::new(self.library, p.switch.clone());
-        let mut filler = DepthHoleFiller::new(p.hole_fill_max_age);
+        let mut perception =
+            Perception::new(p.tob.clone(), p.target_state.clone(), p.hole_fill_max_age);
         let mut history = ObsHistory::new(n_obs)?;
         detector.reset();
         policy.reset();
@@ -207,15 +208,13 @@ impl<'a> Runtime<'a> {
             ee_path: vec![obs.ee_pose],
         };
         for step in 0..p.max_steps {
-            let mut depth = obs.depth.clone();
-            filler.fill(&mut depth)?;
             let dets = detector
                 .detect(&obs)
                 .map_err(|e| RuntimeError::Detector(Box::new(e)))?;
-            let frame = self.frame(&obs, depth, &dets)?;
-            let (obstacle_fraction, target_fraction) = label_fractions(&frame.0);
-            let g = frame.1;
-            history.push(frame.2);
+            let perceived = perception.process(&obs, &dets)?;
+            let (obstacle_fraction, target_fraction) = label_fractions(&perceived.seg);
+            let g = perceived.target_state;
+            history.push(perceived.frame);
 
             let mut switched_to = None;
             if stage == Stage::Align && p.switching {
@@ -278,26 +277,60 @@ impl<'a> Runtime<'a> {
         }
         Ok(log)
     }
+}
 
-    /// Index map, target state and policy frame of one observation.
-    fn frame(
-        &self,
+/// The observation pipeline shared by the runtime and the training data: temporal hole
+/// filling of the depth, the index map from the detections, the TOB tensor at the
+/// policy resolution and the target state.
+pub struct Perception {
+    tob: TobParams,
+    target_state: TargetStateParams,
+    filler: DepthHoleFiller,
+}
+
+/// What [`Perception::process`] makes of one observation.
+pub struct Perceived {
+    pub seg: obstadiff_core::IndexMap,
+    pub target_state: Option<TargetState>,
+    pub frame: PolicyFrame,
+}
+
+impl Perception {
+    pub fn new(tob: TobParams, target_state: TargetStateParams, hole_fill_max_age: u32) -> Self {
+        Self {
+            tob,
+            target_state,
+            filler: DepthHoleFiller::new(hole_fill_max_age),
+        }
+    }
+
+    /// Forgets the depth history (start of an episode).
+    pub fn reset(&mut self) {
+        self.filler.reset();
+    }
+
+    pub fn process(
+        &mut self,
         obs: &Observation,
-        depth: obstadiff_core::DepthImage,
         dets: &Detections,
-    ) -> Result<(obstadiff_core::IndexMap, Option<TargetState>, PolicyFrame), RuntimeError> {
+    ) -> obstadiff_core::Result<Perceived> {
+        let mut depth = obs.depth.clone();
+        self.filler.fill(&mut depth)?;
         let (w, h) = obs.rgb.dimensions();
         let seg = dets.index_map(w, h)?;
-        let tob = build_tob(&seg, &depth, &self.params.tob)?;
+        let tob = build_tob(&seg, &depth, &self.tob)?;
         let target_box = dets.target.as_ref().map(|t| t.bbox);
-        let g = target_state(&depth, target_box.as_ref(), &self.params.target_state)?;
-        let frame = PolicyFrame {
-            rgb: obs.rgb.clone(),
-            depth,
-            tob,
-            ee_pose: obs.ee_pose,
-        };
-        Ok((seg, g, frame))
+        let target_state = target_state(&depth, target_box.as_ref(), &self.target_state)?;
+        Ok(Perceived {
+            seg,
+            target_state,
+            frame: PolicyFrame {
+                rgb: obs.rgb.clone(),
+                depth,
+                tob,
+                ee_pose: obs.ee_pose,
+            },
+        })
     }
 }
 
