@@ -482,9 +482,8 @@ fn statistics_match_the_frames() {
 /// temporary folder.
 #[test]
 fn python_check_fixture() {
-    let base = std::env::var_os("OBSTADIFF_ZARR_CHECK_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| temp_dir("python"));
+    let keep = std::env::var_os("OBSTADIFF_ZARR_CHECK_DIR").map(PathBuf::from);
+    let base = keep.clone().unwrap_or_else(|| temp_dir("python"));
     let dir = base.join("dataset");
     let _ = std::fs::remove_dir_all(&dir);
     let (eps, replay) = write_sample(&dir);
@@ -554,4 +553,7 @@ fn python_check_fixture() {
     )
     .unwrap();
     assert!(base.join("expected.json").is_file());
+    if keep.is_none() {
+        std::fs::remove_dir_all(&base).unwrap();
+    }
 }
