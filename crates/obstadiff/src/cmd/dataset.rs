@@ -175,3 +175,77 @@ fn describe(key: Key, stats: &KeyStats) -> String {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use obstadiff_core::dataset::{
+        DatasetHeader, DatasetWriter, Frames, PlannerCounts, Resolution, Step,
+    };
+    use obstadiff_core::target_state::TargetState;
+    use obstadiff_core::{BBox, DepthImage, IndexMap, Pose, RgbImage};
+
+    fn episode(n: usize) -> Frames {
+        let mut f = Frames::new(4, 3);
+        for i in 0..n {
+            let rgb = RgbImage::from_pixel(4, 3, image::Rgb([i as u8, 0, 9]));
+            let depth = DepthImage::from_pixel(4, 3, image::Luma([500]));
+            let seg = IndexMap::from_fn(4, 3, |x, _| image::Luma([(x % 3) as u8]));
+            f.push(&Step {
+                rgb: &rgb,
+                depth: &depth,
+                seg: &seg,
+                target_box: (i > 0).then(|| BBox::new(0.0, 0.0, 2.0, 2.0)),
+                ee_pose: Pose::from_position(0.1 * i as f64, 0.0, 0.0),
+                action: Pose::from_position(0.1 * (i + 1) as f64, 0.0, 0.0),
+            })
+            .unwrap();
+        }
+        f
+    }
+
+    #[test]
+    fn info_reads_a_dataset_and_names_a_missing_one() {
+        let dir =
+            std::env::temp_dir().join(format!("obstadiff-cmd-dataset-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let header = DatasetHeader {
+            seed: 1,
+            preset: "quick".into(),
+            resolution: Resolution {
+                width: 4,
+                height: 3,
+            },
+        };
+        let mut w = DatasetWriter::create_or_resume(&dir, header).unwrap();
+        w.append_episode(&episode(5), json!({}), PlannerCounts::default())
+            .unwrap();
+        let g0 = TargetState {
+            u: 2.0,
+            v: 1.5,
+            d: 500.0,
+        };
+        w.append_replay(&episode(3), g0, json!({}), PlannerCounts::default())
+            .unwrap();
+        assert_eq!(lengths(&[5, 9, 10]), vec![5, 4, 1]);
+        assert!(length_summary(&[5, 9]).contains("mean 4.5"));
+        for json in [false, true] {
+            let args = DatasetArgs {
+                command: DatasetCommand::Info {
+                    dir: dir.clone(),
+                    json,
+                },
+            };
+            run(&args).unwrap();
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+        let args = DatasetArgs {
+            command: DatasetCommand::Info {
+                dir: dir.clone(),
+                json: false,
+            },
+        };
+        let e = format!("{:#}", run(&args).unwrap_err());
+        assert!(e.contains("no dataset"), "{e}");
+    }
+}
