@@ -144,6 +144,12 @@ impl Pose {
         }
     }
 
+    /// The same pose with `qw ≥ 0`: the sign convention of datasets and network inputs,
+    /// so that one rotation always has one 7-D vector (away from `qw = 0`).
+    pub fn canonical(&self) -> Pose {
+        self.canonical_to(&Pose::IDENTITY)
+    }
+
     /// Euclidean distance between positions, metres.
     pub fn distance(&self, other: &Pose) -> f64 {
         (self.position - other.position).norm()
@@ -255,6 +261,8 @@ mod tests {
         let mut seq = [a, b];
         make_continuous(&mut seq);
         assert!(seq[1].to_vec7()[6] > 0.0);
+        assert!(b.canonical().to_vec7()[6] > 0.0);
+        assert_eq!(a.canonical(), a);
     }
 
     proptest! {

@@ -8,6 +8,7 @@ use anyhow::ensure;
 use anyhow::{Context, Result};
 use obstadiff_core::switching::ReplayMode;
 use obstadiff_core::{SwitchParams, TargetStateParams, TobParams};
+use obstadiff_policy::{PolicyConfig, TrainConfig};
 use obstadiff_sim::SimConfig;
 use obstadiff_sim::detector::DetectorConfig;
 use serde::{Deserialize, Serialize};
@@ -34,6 +35,10 @@ pub struct Config {
     #[serde(default)]
     pub detector: DetectorConfig,
     #[serde(default)]
+    pub policy: PolicyConfig,
+    #[serde(default)]
+    pub train: TrainConfig,
+    #[serde(default)]
     pub eval: EvalConfig,
 }
 
@@ -41,8 +46,6 @@ pub struct Config {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalConfig {
-    /// Actions executed from each predicted chunk before re-planning (paper: 8).
-    pub n_action_steps: usize,
     /// `false` = the no-switch ablation: the alignment policy runs alone.
     pub switching: bool,
     /// Replay the interaction relative to the pose at the switch, or as recorded.
@@ -54,7 +57,6 @@ pub struct EvalConfig {
 impl Default for EvalConfig {
     fn default() -> Self {
         Self {
-            n_action_steps: 8,
             switching: true,
             replay_mode: ReplayMode::Relative,
             seed: 0,
@@ -100,6 +102,17 @@ impl Config {
     fn validate(&self) -> Result<()> {
         self.sim.validate()?;
         self.detector.validate()?;
+        self.policy.validate()?;
+        self.train.validate()?;
+        ensure!(
+            (self.policy.obs_height, self.policy.obs_width)
+                == (self.tob.height as usize, self.tob.width as usize),
+            "policy.obs_height/obs_width ({}×{}) must equal tob.height/width ({}×{}): the policy reads the TOB tensor",
+            self.policy.obs_height,
+            self.policy.obs_width,
+            self.tob.height,
+            self.tob.width
+        );
         let (w, h) = (
             f64::from(self.sim.image_width),
             f64::from(self.sim.image_height),

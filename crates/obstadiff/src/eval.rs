@@ -68,7 +68,7 @@ pub fn runtime_params(cfg: &Config) -> RuntimeParams {
         tob: cfg.tob.clone(),
         target_state: cfg.target_state.clone(),
         switch: cfg.switch.clone(),
-        n_action_steps: cfg.eval.n_action_steps,
+        n_action_steps: cfg.policy.n_action_steps,
         // The simulator ends the episode at its own timeout; this only bounds the loop.
         max_steps: (cfg.sim.episode_timeout_s * cfg.sim.control_rate_hz).ceil() as usize + 1,
         hole_fill_max_age: cfg.depth.hole_fill_max_age,

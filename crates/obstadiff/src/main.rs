@@ -10,8 +10,10 @@ mod config;
 mod eval;
 mod npy;
 mod report;
+mod run_dir;
 mod runtime;
 mod scene_view;
+mod training_data;
 mod viz;
 
 #[derive(Debug, Parser)]
@@ -39,19 +41,19 @@ enum Command {
     /// Collect expert demonstrations and the replay library in the simulated greenhouse.
     Collect(Pending),
     /// Inspect or render a dataset.
-    Dataset(Pending),
+    Dataset(cmd::dataset::DatasetArgs),
     /// Train a policy (obstadiff, dp-rgb, dp-rgbd, dp-tob, act-rgb, act-tob).
-    Train(Pending),
+    Train(cmd::train::TrainArgs),
     /// Evaluate a trained run on the TPG/OLG/TAG trial sets.
-    Eval(Pending),
+    Eval(cmd::eval::EvalArgs),
     /// Train and evaluate all six methods: the Table 1 analogue.
     Reproduce(Pending),
     /// Simulator: list trial scenes, render a trial.
-    Sim(Pending),
+    Sim(cmd::sim::SimArgs),
     /// Build the TOB observation of one RGB-D frame from its detections.
     Tob(cmd::tob::TobArgs),
     /// Measure policy speed on this machine.
-    Bench(Pending),
+    Bench(cmd::bench::BenchArgs),
 }
 
 impl Command {
@@ -74,6 +76,11 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Tob(args) => cmd::tob::run(args),
+        Command::Train(args) => cmd::train::run(args),
+        Command::Eval(args) => cmd::eval::run(args),
+        Command::Dataset(args) => cmd::dataset::run(args),
+        Command::Sim(args) => cmd::sim::run(args),
+        Command::Bench(args) => cmd::bench::run(args),
         other => {
             eprintln!("obstadiff {}: not built yet", other.name());
             return ExitCode::from(2);

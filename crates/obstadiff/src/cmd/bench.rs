@@ -44,7 +44,11 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         policy.num_inference_steps = steps;
     }
     // The paper preset's re-plans take seconds: time fewer of them.
-    let (step_reps, replans, train_steps) = if args.preset == "paper" { (5, 1, 1) } else { (30, 5, 3) };
+    let (step_reps, replans, train_steps) = if args.preset == "paper" {
+        (5, 1, 1)
+    } else {
+        (30, 5, 3)
+    };
     let r = measure(&policy, &train, step_reps, replans, train_steps)
         .with_context(|| format!("benchmarking the {} preset", args.preset))?;
     if args.json {
@@ -54,11 +58,23 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         }
         println!("{}", serde_json::to_string(&v)?);
     } else {
-        println!("policy bench, preset {} ({} threads)", args.preset, r.threads);
-        println!("  U-Net down_dims {:?}, obs {}×{}, {} / {} parameters (U-Net / encoder)", r.down_dims, r.obs_hw[0], r.obs_hw[1], r.unet_params, r.encoder_params);
+        println!(
+            "policy bench, preset {} ({} threads)",
+            args.preset, r.threads
+        );
+        println!(
+            "  U-Net down_dims {:?}, obs {}×{}, {} / {} parameters (U-Net / encoder)",
+            r.down_dims, r.obs_hw[0], r.obs_hw[1], r.unet_params, r.encoder_params
+        );
         println!("  one DDIM step (batch 1):          {:>9.2} ms", r.step_ms);
-        println!("  one re-plan, {:>3} steps (batch 1): {:>9.1} ms", r.ddim_steps, r.replan_ms);
-        println!("  training (batch {}):              {:>9.1} samples/s", train.batch_size, r.train_samples_per_s);
+        println!(
+            "  one re-plan, {:>3} steps (batch 1): {:>9.1} ms",
+            r.ddim_steps, r.replan_ms
+        );
+        println!(
+            "  training (batch {}):              {:>9.1} samples/s",
+            train.batch_size, r.train_samples_per_s
+        );
     }
     Ok(())
 }

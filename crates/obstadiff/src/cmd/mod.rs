@@ -1,3 +1,8 @@
 //! One module per subcommand: its arguments and its `run`.
 
+pub mod bench;
+pub mod dataset;
+pub mod eval;
+pub mod sim;
 pub mod tob;
+pub mod train;

@@ -80,16 +80,51 @@ fn render_trial(id: TrialId, out: &Path, width: u32, height: u32, seed: u64) -> 
     let world = World::new(scene.clone());
     let intr = Intrinsics::d455_at(width, height);
     let sensor = DepthSensor::from_config(&cfg);
-    let frame = render::render(&world, &arm.camera_pose(&arm.home()), &intr, &sensor, t.spec.scene_seed);
+    let frame = render::render(
+        &world,
+        &arm.camera_pose(&arm.home()),
+        &intr,
+        &sensor,
+        t.spec.scene_seed,
+    );
 
     let tob = build_tob(&frame.seg, &frame.depth, &TobParams::default())?;
     let panel = viz::tob_panel(&frame.rgb, &frame.seg, &tob, frame.target_box.as_ref());
-    save_png(&out.join("rgb.png"), frame.rgb.as_raw(), width, height, image::ExtendedColorType::Rgb8)?;
-    let depth_bytes: Vec<u8> = frame.depth.as_raw().iter().flat_map(|d| d.to_be_bytes()).collect();
-    save_png(&out.join("depth.png"), &depth_bytes, width, height, image::ExtendedColorType::L16)?;
+    save_png(
+        &out.join("rgb.png"),
+        frame.rgb.as_raw(),
+        width,
+        height,
+        image::ExtendedColorType::Rgb8,
+    )?;
+    let depth_bytes: Vec<u8> = frame
+        .depth
+        .as_raw()
+        .iter()
+        .flat_map(|d| d.to_be_bytes())
+        .collect();
+    save_png(
+        &out.join("depth.png"),
+        &depth_bytes,
+        width,
+        height,
+        image::ExtendedColorType::L16,
+    )?;
     let dc = viz::depth_color(&frame.depth, 2000.0);
-    save_png(&out.join("depth_color.png"), dc.as_raw(), width, height, image::ExtendedColorType::Rgb8)?;
-    save_png(&out.join("seg.png"), frame.seg.as_raw(), width, height, image::ExtendedColorType::L8)?;
+    save_png(
+        &out.join("depth_color.png"),
+        dc.as_raw(),
+        width,
+        height,
+        image::ExtendedColorType::Rgb8,
+    )?;
+    save_png(
+        &out.join("seg.png"),
+        frame.seg.as_raw(),
+        width,
+        height,
+        image::ExtendedColorType::L8,
+    )?;
     save_rgb(&out.join("tob.png"), &panel)?;
     save_rgb(&out.join("layout.png"), &layout_image(&scene, &arm))?;
     write_atomic(&out.join("scene.json"), scene.to_json()?.as_bytes())?;
@@ -101,7 +136,13 @@ fn render_trial(id: TrialId, out: &Path, width: u32, height: u32, seed: u64) -> 
     Ok(())
 }
 
-fn save_png(path: &Path, bytes: &[u8], w: u32, h: u32, color: image::ExtendedColorType) -> Result<()> {
+fn save_png(
+    path: &Path,
+    bytes: &[u8],
+    w: u32,
+    h: u32,
+    color: image::ExtendedColorType,
+) -> Result<()> {
     let mut buf = Cursor::new(Vec::new());
     image::codecs::png::PngEncoder::new(&mut buf)
         .write_image(bytes, w, h, color)
@@ -111,7 +152,13 @@ fn save_png(path: &Path, bytes: &[u8], w: u32, h: u32, color: image::ExtendedCol
 }
 
 fn save_rgb(path: &Path, img: &RgbImage) -> Result<()> {
-    save_png(path, img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
+    save_png(
+        path,
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::Rgb8,
+    )
 }
 
 /// Top view: bench, plant footprints by kind, the target region, the fruit and the arm at
@@ -119,14 +166,22 @@ fn save_rgb(path: &Path, img: &RgbImage) -> Result<()> {
 fn layout_image(scene: &Scene, arm: &Sawyer) -> RgbImage {
     const PX_PER_M: f64 = 250.0;
     let (w, h) = (500u32, 480u32);
-    let to_px = |x: f64, y: f64| ((f64::from(w) / 2.0 - y * PX_PER_M), (f64::from(h) - 40.0 - x * PX_PER_M));
+    let to_px = |x: f64, y: f64| {
+        (
+            (f64::from(w) / 2.0 - y * PX_PER_M),
+            (f64::from(h) - 40.0 - x * PX_PER_M),
+        )
+    };
     let mut img = RgbImage::from_pixel(w, h, Rgb([250, 250, 247]));
     let rect = |img: &mut RgbImage, x0: f64, y0: f64, x1: f64, y1: f64, c: Rgb<u8>, fill: bool| {
         let (u0, v0) = to_px(x1, y1);
         let (u1, v1) = to_px(x0, y0);
         for v in v0.max(0.0) as u32..(v1.min(f64::from(h))) as u32 {
             for u in u0.max(0.0) as u32..(u1.min(f64::from(w))) as u32 {
-                let edge = v as f64 - v0 < 1.5 || v1 - (v as f64) < 1.5 || u as f64 - u0 < 1.5 || u1 - (u as f64) < 1.5;
+                let edge = v as f64 - v0 < 1.5
+                    || v1 - (v as f64) < 1.5
+                    || u as f64 - u0 < 1.5
+                    || u1 - (u as f64) < 1.5;
                 if fill || edge {
                     img.put_pixel(u, v, c);
                 }
@@ -173,14 +228,32 @@ fn layout_image(scene: &Scene, arm: &Sawyer) -> RgbImage {
         disc(&mut img, x, y, o.radius.max(0.02), c);
     }
     let (lo, hi) = TARGET_REGION;
-    rect(&mut img, lo[0], lo[1], hi[0], hi[1], Rgb([230, 40, 190]), false);
+    rect(
+        &mut img,
+        lo[0],
+        lo[1],
+        hi[0],
+        hi[1],
+        Rgb([230, 40, 190]),
+        false,
+    );
     let f = scene.fruit.pose.position;
-    disc(&mut img, f.x, f.y, scene.fruit.radii[0], Rgb([235, 40, 190]));
+    disc(
+        &mut img,
+        f.x,
+        f.y,
+        scene.fruit.radii[0],
+        Rgb([235, 40, 190]),
+    );
     // The robot: base and the arm's joint chain at home, seen from above.
     disc(&mut img, 0.0, 0.0, 0.1, Rgb([200, 40, 40]));
     let frames = arm.fk(&arm.home());
     let mut prev = (0.0, 0.0);
-    for p in frames.joint_origin.iter().chain([frames.tip.translation.vector].iter()) {
+    for p in frames
+        .joint_origin
+        .iter()
+        .chain([frames.tip.translation.vector].iter())
+    {
         line(&mut img, prev, (p.x, p.y), Rgb([180, 20, 20]));
         prev = (p.x, p.y);
     }

@@ -1,0 +1,116 @@
+//! `obstadiff eval`: a trained run (or a reference controller) on the TPG/OLG/TAG trials.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use obstadiff_core::dataset::Dataset;
+use obstadiff_core::env::Setting;
+use obstadiff_policy::DiffusionPolicy;
+
+use crate::config::Config;
+use crate::eval::{EvalJob, evaluate, trial_ids};
+use crate::run_dir::RunDir;
+
+/// What drives the alignment stage.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Controller {
+    /// The run's trained policy, with bottleneck switching.
+    Policy,
+    /// The trained policy alone, without switching (ablation of the decomposition).
+    NoSwitch,
+}
+
+impl Controller {
+    fn name(&self) -> &'static str {
+        match self {
+            Controller::Policy => "policy",
+            Controller::NoSwitch => "no-switch",
+        }
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Run directory made by `obstadiff train`.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Settings to run, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "tpg,olg,tag")]
+    pub settings: Vec<Setting>,
+    /// Run only the first N trials of each setting.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    #[arg(long, value_enum, default_value = "policy")]
+    pub controller: Controller,
+    /// Output folder (default: RUN/eval, or RUN/eval-CONTROLLER).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Overrides of the run's config, e.g. --set policy.num_inference_steps=16.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+}
+
+pub fn run(args: &EvalArgs) -> Result<()> {
+    let run = RunDir::new(&args.run);
+    let info = run.info()?;
+    let mut cfg = Config::load(&run.config_path().to_string_lossy(), &args.overrides)?;
+    if args.controller == Controller::NoSwitch {
+        cfg.eval.switching = false;
+    }
+    let dataset = Dataset::open(&info.data)?;
+    let library = dataset.replay_library()?;
+    let checkpoint = run.best_checkpoint();
+    // Fails early, with the reason, before any trial starts.
+    DiffusionPolicy::load(&checkpoint, Some(&cfg.policy))?;
+
+    let out = args.out.clone().unwrap_or_else(|| match args.controller {
+        Controller::Policy => run.root.join("eval"),
+        c => run.root.join(format!("eval-{}", c.name())),
+    });
+    let method = match args.controller {
+        Controller::Policy => info.method.name().to_string(),
+        c => format!("{} ({})", info.method.name(), c.name()),
+    };
+    let job = EvalJob {
+        config: &cfg,
+        method,
+        library: &library,
+        trials: trial_ids(&args.settings, args.limit),
+        out: out.clone(),
+        fingerprint: fingerprint(&cfg, args.controller, &checkpoint)?,
+    };
+    let policy_cfg = cfg.policy.clone();
+    let (summary, _) = evaluate(&job, |_| {
+        Ok(DiffusionPolicy::load(&checkpoint, Some(&policy_cfg))?)
+    })?;
+    print_results(&out, &summary)
+}
+
+/// Controller, resolved config and checkpoint identity: results made by anything else are
+/// not reused.
+fn fingerprint(cfg: &Config, controller: Controller, checkpoint: &Path) -> Result<String> {
+    let meta = std::fs::metadata(checkpoint)
+        .with_context(|| format!("{}: cannot read", checkpoint.display()))?;
+    let modified = meta
+        .modified()
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0, |d| d.as_nanos());
+    Ok(format!(
+        "{}|{}|{}|{}",
+        controller.name(),
+        meta.len(),
+        modified,
+        toml::to_string(cfg).context("serialising the config")?
+    ))
+}
+
+/// Prints the table and where the pictures are.
+pub fn print_results(out: &Path, summary: &obstadiff_core::metrics::Summary) -> Result<()> {
+    println!("{}", crate::report::table_md(std::slice::from_ref(summary)));
+    println!(
+        "results: {} (trials.csv, summary.json, table.md, rates.png, sheet_*.png, paths/)",
+        out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,88 @@
+//! `obstadiff train`: demonstrations → a trained alignment policy in a run directory.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use obstadiff_core::dataset::Dataset;
+
+use crate::config::Config;
+use crate::run_dir::{Method, RunDir, RunInfo};
+use crate::training_data::training_set;
+
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Dataset folder made by `obstadiff collect`.
+    #[arg(long)]
+    pub data: PathBuf,
+    #[arg(long, value_enum, default_value = "obstadiff")]
+    pub method: Method,
+    /// Preset: quick, paper or a TOML file.
+    #[arg(long, default_value = "quick")]
+    pub preset: String,
+    /// Run directory to create (or to continue with --resume).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue an interrupted run from its last finished epoch.
+    #[arg(long)]
+    pub resume: bool,
+    /// Overrides, e.g. --set train.epochs=10.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+}
+
+pub fn run(args: &TrainArgs) -> Result<()> {
+    if args.method != Method::Obstadiff {
+        bail!(
+            "method {} is not built yet; only obstadiff trains so far",
+            args.method.name()
+        );
+    }
+    let run = RunDir::new(&args.out);
+    let saved = run.config_path();
+    let cfg = if args.resume && saved.exists() {
+        Config::load(&saved.to_string_lossy(), &args.overrides)?
+    } else {
+        Config::load(&args.preset, &args.overrides)?
+    };
+    let data = std::fs::canonicalize(&args.data)
+        .with_context(|| format!("{}: no such dataset", args.data.display()))?;
+    let dataset = Dataset::open(&data)?;
+    std::fs::create_dir_all(&run.root)
+        .with_context(|| format!("{}: cannot create", run.root.display()))?;
+    cfg.save(&saved)?;
+    run.save_info(&RunInfo {
+        method: args.method,
+        data: data.clone(),
+    })?;
+
+    eprintln!(
+        "building the training set: {} demonstrations, {} frames at {}×{}",
+        dataset.n_episodes(),
+        dataset.n_steps(),
+        cfg.tob.width,
+        cfg.tob.height
+    );
+    let set = training_set(&cfg, &dataset, cfg.train.seed)?;
+    let report = obstadiff_policy::train(
+        &set,
+        &cfg.policy,
+        &cfg.train,
+        &run.checkpoints(),
+        args.resume,
+    )?;
+    let last = report.log.last();
+    println!(
+        "trained {} for {} epochs{}: best validation loss {:.5}; checkpoint {}",
+        args.method.name(),
+        last.map_or(0, |l| l.epoch),
+        if report.stopped_early {
+            " (stopped early)"
+        } else {
+            ""
+        },
+        report.best_loss,
+        report.best_checkpoint.display()
+    );
+    println!("curves: {}", run.checkpoints().join("loss.png").display());
+    Ok(())
+}

@@ -1,0 +1,90 @@
+//! A run directory: what `train` leaves and `eval` reads.
+//!
+//! ```text
+//! runs/NAME/config.toml          the resolved config (every section)
+//! runs/NAME/run.json             method and dataset of the run
+//! runs/NAME/checkpoints/         best/last .safetensors, train_log.csv, loss.png, resume.bin
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::cmd::tob::write_text;
+
+/// The learned alignment policies of Table 1.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    Obstadiff,
+    DpRgb,
+    DpRgbd,
+    DpTob,
+    ActRgb,
+    ActTob,
+}
+
+impl Method {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Obstadiff => "obstadiff",
+            Method::DpRgb => "dp-rgb",
+            Method::DpRgbd => "dp-rgbd",
+            Method::DpTob => "dp-tob",
+            Method::ActRgb => "act-rgb",
+            Method::ActTob => "act-tob",
+        }
+    }
+}
+
+/// `run.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunInfo {
+    pub method: Method,
+    /// The demonstrations the run was trained on (absolute path).
+    pub data: PathBuf,
+}
+
+pub struct RunDir {
+    pub root: PathBuf,
+}
+
+impl RunDir {
+    pub fn new(root: &Path) -> Self {
+        Self {
+            root: root.to_path_buf(),
+        }
+    }
+
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+
+    pub fn checkpoints(&self) -> PathBuf {
+        self.root.join("checkpoints")
+    }
+
+    /// The lowest-validation-loss checkpoint (EMA weights).
+    pub fn best_checkpoint(&self) -> PathBuf {
+        self.checkpoints().join("best.safetensors")
+    }
+
+    pub fn info(&self) -> Result<RunInfo> {
+        let path = self.root.join("run.json");
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!(
+                "{}: not a run directory (made by `obstadiff train`)",
+                path.display()
+            )
+        })?;
+        serde_json::from_str(&text).with_context(|| format!("{}: not a run.json", path.display()))
+    }
+
+    pub fn save_info(&self, info: &RunInfo) -> Result<()> {
+        write_text(
+            &self.root.join("run.json"),
+            &serde_json::to_string_pretty(info)?,
+        )
+    }
+}

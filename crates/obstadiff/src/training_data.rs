@@ -1,0 +1,65 @@
+//! Demonstrations → the policy's in-memory training set.
+//!
+//! Each recorded frame goes through the same [`Perception`] as at run time, with the
+//! simulated detector in front of it (seeded per episode), so the policy is trained on
+//! what the robot's detector would have reported — the paper trains on YOLO-World +
+//! MobileSAM output, not on ground truth. End-effector poses and actions are written with
+//! `qw ≥ 0` ([`obstadiff_core::Pose::canonical`]).
+
+use anyhow::{Context, Result};
+use obstadiff_core::dataset::Dataset;
+use obstadiff_core::env::{Detector, Observation};
+use obstadiff_policy::TrainingSet;
+use obstadiff_sim::detector::SimDetector;
+
+use crate::config::Config;
+use crate::runtime::Perception;
+
+/// Builds the training set of every demonstration in `dataset`.
+pub fn training_set(cfg: &Config, dataset: &Dataset, seed: u64) -> Result<TrainingSet> {
+    let n = dataset.n_episodes();
+    anyhow::ensure!(
+        n > 0,
+        "{}: the dataset has no demonstration",
+        dataset.root().display()
+    );
+    let frames = dataset.read_episodes(0..n)?;
+    let ends = dataset.episode_ends().to_vec();
+    let mut perception = Perception::new(
+        cfg.tob.clone(),
+        cfg.target_state.clone(),
+        cfg.depth.hole_fill_max_age,
+    );
+    let (mut tobs, mut ee_poses, mut actions) = (Vec::new(), Vec::new(), Vec::new());
+    let mut start = 0usize;
+    for (ep, &end) in ends.iter().enumerate() {
+        perception.reset();
+        let mut detector = SimDetector::new(cfg.detector.clone(), false, seed ^ ep as u64)?;
+        for i in start..end as usize {
+            let obs = Observation {
+                rgb: frames.rgb_image(i)?,
+                depth: frames.depth_image(i)?,
+                seg: Some(frames.seg_map(i)?),
+                target_box: frames.target_bbox(i)?,
+                ee_pose: frames.ee_pose(i)?,
+                time: 0.0,
+            };
+            let dets = detector.detect(&obs)?;
+            let perceived = perception
+                .process(&obs, &dets)
+                .with_context(|| format!("episode {ep}, frame {i}"))?;
+            tobs.extend_from_slice(&perceived.frame.tob.data);
+            ee_poses.push(obs.ee_pose.canonical().to_vec7_f32());
+            actions.push(frames.action(i)?.canonical().to_vec7_f32());
+        }
+        start = end as usize;
+    }
+    Ok(TrainingSet::new(
+        cfg.tob.height as usize,
+        cfg.tob.width as usize,
+        tobs,
+        ee_poses,
+        actions,
+        ends,
+    )?)
+}
