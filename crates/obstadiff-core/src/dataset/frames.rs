@@ -23,7 +23,8 @@ pub struct Step<'a> {
     pub action: Pose,
 }
 
-/// Time-concatenated columns, row-major, one row per step.
+/// Time-concatenated columns, row-major, one row per step. (`==` follows IEEE: frames with
+/// a NaN target-box row never compare equal.)
 #[derive(Clone, Debug, PartialEq)]
 pub struct Frames {
     pub width: u32,

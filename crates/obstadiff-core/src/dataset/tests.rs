@@ -122,6 +122,14 @@ fn write_sample(dir: &Path) -> (Vec<Frames>, Vec<Frames>) {
 }
 
 #[test]
+fn key_order_is_declaration_order() {
+    // `Part::column` indexes its columns by `key as usize`.
+    for (i, k) in Key::ALL.iter().enumerate() {
+        assert_eq!(*k as usize, i);
+    }
+}
+
+#[test]
 fn every_key_round_trips() {
     let dir = temp_dir("round-trip");
     let (eps, replay) = write_sample(&dir);
