@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod charts;
 mod cmd;
+mod collect;
 mod config;
 mod eval;
 mod npy;
@@ -37,9 +38,9 @@ struct Pending {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Collect demonstrations on the quick preset, train ObstaDiff, evaluate, print the table.
-    Quickstart(Pending),
+    Quickstart(cmd::quickstart::QuickstartArgs),
     /// Collect expert demonstrations and the replay library in the simulated greenhouse.
-    Collect(Pending),
+    Collect(cmd::collect::CollectArgs),
     /// Inspect or render a dataset.
     Dataset(cmd::dataset::DatasetArgs),
     /// Train a policy (obstadiff, dp-rgb, dp-rgbd, dp-tob, act-rgb, act-tob).
@@ -76,6 +77,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Tob(args) => cmd::tob::run(args),
+        Command::Quickstart(args) => cmd::quickstart::run(args),
+        Command::Collect(args) => cmd::collect::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Dataset(args) => cmd::dataset::run(args),

@@ -4,7 +4,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use obstadiff_core::dataset::Dataset;
-use obstadiff_core::env::Setting;
+use obstadiff_core::env::{Setting, TrialId};
+use obstadiff_core::metrics::Summary;
 use obstadiff_policy::DiffusionPolicy;
 
 use crate::config::Config;
@@ -52,9 +53,26 @@ pub struct EvalArgs {
 
 pub fn run(args: &EvalArgs) -> Result<()> {
     let run = RunDir::new(&args.run);
+    let trials = trial_ids(&args.settings, args.limit);
+    let out = args.out.clone().unwrap_or_else(|| match args.controller {
+        Controller::Policy => run.root.join("eval"),
+        c => run.root.join(format!("eval-{}", c.name())),
+    });
+    let summary = eval_run(&run, &args.overrides, trials, args.controller, &out)?;
+    print_results(&out, &summary)
+}
+
+/// Evaluates the run's best checkpoint on `trials` into `out`.
+pub fn eval_run(
+    run: &RunDir,
+    overrides: &[String],
+    trials: Vec<TrialId>,
+    controller: Controller,
+    out: &Path,
+) -> Result<Summary> {
     let info = run.info()?;
-    let mut cfg = Config::load(&run.config_path().to_string_lossy(), &args.overrides)?;
-    if args.controller == Controller::NoSwitch {
+    let mut cfg = Config::load(&run.config_path().to_string_lossy(), overrides)?;
+    if controller == Controller::NoSwitch {
         cfg.eval.switching = false;
     }
     let dataset = Dataset::open(&info.data)?;
@@ -62,12 +80,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let checkpoint = run.best_checkpoint();
     // Fails early, with the reason, before any trial starts.
     DiffusionPolicy::load(&checkpoint, Some(&cfg.policy))?;
-
-    let out = args.out.clone().unwrap_or_else(|| match args.controller {
-        Controller::Policy => run.root.join("eval"),
-        c => run.root.join(format!("eval-{}", c.name())),
-    });
-    let method = match args.controller {
+    let method = match controller {
         Controller::Policy => info.method.name().to_string(),
         c => format!("{} ({})", info.method.name(), c.name()),
     };
@@ -75,15 +88,15 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         config: &cfg,
         method,
         library: &library,
-        trials: trial_ids(&args.settings, args.limit),
-        out: out.clone(),
-        fingerprint: fingerprint(&cfg, args.controller, &checkpoint)?,
+        trials,
+        out: out.to_path_buf(),
+        fingerprint: fingerprint(&cfg, controller, &checkpoint)?,
     };
     let policy_cfg = cfg.policy.clone();
     let (summary, _) = evaluate(&job, |_| {
         Ok(DiffusionPolicy::load(&checkpoint, Some(&policy_cfg))?)
     })?;
-    print_results(&out, &summary)
+    Ok(summary)
 }
 
 /// Controller, resolved config and checkpoint identity: results made by anything else are
@@ -106,7 +119,7 @@ fn fingerprint(cfg: &Config, controller: Controller, checkpoint: &Path) -> Resul
 }
 
 /// Prints the table and where the pictures are.
-pub fn print_results(out: &Path, summary: &obstadiff_core::metrics::Summary) -> Result<()> {
+pub fn print_results(out: &Path, summary: &Summary) -> Result<()> {
     println!("{}", crate::report::table_md(std::slice::from_ref(summary)));
     println!(
         "results: {} (trials.csv, summary.json, table.md, rates.png, sheet_*.png, paths/)",

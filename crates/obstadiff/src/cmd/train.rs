@@ -1,6 +1,6 @@
 //! `obstadiff train`: demonstrations → a trained alignment policy in a run directory.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use obstadiff_core::dataset::Dataset;
@@ -31,12 +31,6 @@ pub struct TrainArgs {
 }
 
 pub fn run(args: &TrainArgs) -> Result<()> {
-    if args.method != Method::Obstadiff {
-        bail!(
-            "method {} is not built yet; only obstadiff trains so far",
-            args.method.name()
-        );
-    }
     let run = RunDir::new(&args.out);
     let saved = run.config_path();
     let cfg = if args.resume && saved.exists() {
@@ -44,14 +38,31 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     } else {
         Config::load(&args.preset, &args.overrides)?
     };
-    let data = std::fs::canonicalize(&args.data)
-        .with_context(|| format!("{}: no such dataset", args.data.display()))?;
+    train_run(&cfg, &args.data, args.method, &run, args.resume)
+}
+
+/// Trains `method` on the dataset at `data` into `run` (continuing it with `resume`).
+pub fn train_run(
+    cfg: &Config,
+    data: &Path,
+    method: Method,
+    run: &RunDir,
+    resume: bool,
+) -> Result<()> {
+    if method != Method::Obstadiff {
+        bail!(
+            "method {} is not built yet; only obstadiff trains so far",
+            method.name()
+        );
+    }
+    let data = std::fs::canonicalize(data)
+        .with_context(|| format!("{}: no such dataset", data.display()))?;
     let dataset = Dataset::open(&data)?;
     std::fs::create_dir_all(&run.root)
         .with_context(|| format!("{}: cannot create", run.root.display()))?;
-    cfg.save(&saved)?;
+    cfg.save(&run.config_path())?;
     run.save_info(&RunInfo {
-        method: args.method,
+        method,
         data: data.clone(),
     })?;
 
@@ -62,18 +73,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         cfg.tob.width,
         cfg.tob.height
     );
-    let set = training_set(&cfg, &dataset, cfg.train.seed)?;
-    let report = obstadiff_policy::train(
-        &set,
-        &cfg.policy,
-        &cfg.train,
-        &run.checkpoints(),
-        args.resume,
-    )?;
+    let set = training_set(cfg, &dataset, cfg.train.seed)?;
+    let report =
+        obstadiff_policy::train(&set, &cfg.policy, &cfg.train, &run.checkpoints(), resume)?;
     let last = report.log.last();
     println!(
         "trained {} for {} epochs{}: best validation loss {:.5}; checkpoint {}",
-        args.method.name(),
+        method.name(),
         last.map_or(0, |l| l.epoch),
         if report.stopped_early {
             " (stopped early)"
