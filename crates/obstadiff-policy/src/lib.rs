@@ -1,1 +1,44 @@
-//! ObstaDiff policies (in progress).
+//! ObstaDiff's alignment-stage diffusion policy (§3.3–3.4, App. A.2) on burn's flex CPU
+//! backend: the [`StructuredObsEncoder`](encoder::StructuredObsEncoder), the conditional
+//! 1-D U-Net ([`unet`]), DDPM/DDIM [`scheduler`]s, the min–max [`normalizer`], training with
+//! an [`ema`] of the weights ([`train::train`]), safetensors [`checkpoint`]s and the
+//! [`DiffusionPolicy`] that implements core's `Policy` trait.
+//!
+//! Where the paper is silent this crate follows Diffusion Policy (real-stanford) / LeRobot,
+//! and each file says which choice it made. In short:
+//! - encoder: "same" padding `k/2`; GroupNorm with `C/16` groups; spatial softmax with
+//!   temperature 1 on a `[−1, 1]` grid, `(x, y)` per channel; TOB fed in `[0, 1]` as the
+//!   paper states; the pose is min–max normalised;
+//! - U-Net: Diffusion Policy's `ConditionalUnet1D` (step embedding 128, kernel 5,
+//!   GroupNorm 8, FiLM scale + bias, unused finest skip), PyTorch-equivalent default
+//!   initialisation (uniform ±1/√fan_in) drawn from the device generator seeded by
+//!   `policy.seed`;
+//! - schedulers: diffusers' `squaredcos_cap_v2`, K = 100, ε-prediction, clip to `[−1, 1]`,
+//!   DDIM η = 0, `set_alpha_to_one`, leading timesteps; DDPM "fixed_small";
+//! - training: AdamW (1e-4, betas 0.95/0.999, eps 1e-8, wd 1e-6), cosine lr with 500
+//!   warm-up steps, EMA power 0.75 / inv_gamma 1 / max 0.9999, validation on the 10 %
+//!   held-out episodes (seed 42) with the EMA weights.
+//!
+//! GPU backends (`cuda`, `wgpu` features) only add burn's devices; training and inference
+//! here run on `Device::flex()`.
+
+pub mod checkpoint;
+pub mod config;
+pub mod data;
+pub mod ema;
+pub mod encoder;
+pub mod error;
+pub mod model;
+pub mod normalizer;
+pub mod plot;
+pub mod policy;
+pub mod scheduler;
+pub mod speed;
+pub mod train;
+pub mod unet;
+
+pub use config::{POSE_DIM, PolicyConfig, TrainConfig};
+pub use data::TrainingSet;
+pub use error::{Error, Result};
+pub use policy::DiffusionPolicy;
+pub use train::{TrainReport, train};

@@ -3,7 +3,6 @@
 
 use anyhow::{Context, Result};
 use obstadiff_policy::speed::measure;
-use obstadiff_policy::{PolicyConfig, TrainConfig};
 
 /// What to benchmark.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -17,7 +16,7 @@ pub struct BenchArgs {
     /// What to benchmark.
     #[arg(value_enum)]
     pub target: BenchTarget,
-    /// Preset whose policy settings are timed: quick or paper.
+    /// Preset whose `[policy]` and `[train]` settings are timed: quick, paper or a TOML file.
     #[arg(long, default_value = "quick")]
     pub preset: String,
     /// DDIM steps per re-plan (default: the preset's).
@@ -26,20 +25,15 @@ pub struct BenchArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
-}
-
-/// The `[policy]` and `[train]` settings of a preset.
-fn preset(name: &str) -> Result<(PolicyConfig, TrainConfig)> {
-    match name {
-        "quick" => Ok((PolicyConfig::quick(), TrainConfig::default())),
-        "paper" => Ok((PolicyConfig::default(), TrainConfig::default())),
-        other => anyhow::bail!("unknown preset {other:?} (use quick or paper)"),
-    }
+    /// Override a preset key, e.g. `--set policy.down_dims=[32,64,128]`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
     let BenchTarget::Policy = args.target;
-    let (mut policy, train) = preset(&args.preset)?;
+    let config = crate::config::Config::load(&args.preset, &args.overrides)?;
+    let (mut policy, train) = (config.policy, config.train);
     if let Some(steps) = args.steps {
         policy.num_inference_steps = steps;
     }

@@ -1,0 +1,33 @@
+//! One DDIM denoising step and one full re-plan (encoder on 2 frames + N steps) of the
+//! quick preset at batch 1. `cargo bench -p obstadiff-policy`.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use obstadiff_policy::PolicyConfig;
+use obstadiff_policy::speed::{synthetic_frames, synthetic_policy};
+
+fn bench(c: &mut Criterion) {
+    let config = PolicyConfig::quick();
+    let mut policy = synthetic_policy(&config).unwrap();
+    let (tobs, poses) = synthetic_frames(&config, config.n_obs_steps, 1);
+    let poses: Vec<f32> = poses.iter().flatten().copied().collect();
+    let cond = policy.condition(&tobs, &poses, 1).unwrap();
+    let mut x = policy.initial_noise(1);
+    c.bench_function("quick/ddim_step_b1", |b| {
+        b.iter(|| policy.denoise_step(&cond, &mut x, 50).unwrap())
+    });
+    c.bench_function("quick/encoder_b1", |b| {
+        b.iter(|| policy.condition(&tobs, &poses, 1).unwrap())
+    });
+    let mut group = c.benchmark_group("quick/replan_b1");
+    group.sample_size(10);
+    for steps in [16usize, 100] {
+        policy.set_inference_steps(steps).unwrap();
+        group.bench_function(format!("{steps}_steps"), |b| {
+            b.iter(|| policy.plan(&tobs, &poses, 1).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

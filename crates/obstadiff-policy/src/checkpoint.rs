@@ -1,0 +1,158 @@
+//! Checkpoints: one safetensors file with the EMA weights, whose header metadata holds the
+//! resolved `[policy]` (and `[train]`) config as TOML and the normaliser statistics as JSON,
+//! so the file alone rebuilds the policy and stays loadable by any safetensors reader.
+//! Writes are atomic (temporary file + rename).
+//!
+//! Tensor names are burn's module paths (`unet.down.0.res1.block1.conv.weight`); Linear
+//! weights are stored `[in, out]` as burn holds them (PyTorch's `nn.Linear` is `[out, in]`).
+
+use std::path::Path;
+
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::Device;
+use obstadiff_core::config::write_atomic;
+
+use crate::config::{PolicyConfig, TrainConfig};
+use crate::model::DiffusionModel;
+use crate::normalizer::Normalizer;
+use crate::{Error, Result};
+
+const KEY_POLICY: &str = "obstadiff.policy_config";
+const KEY_TRAIN: &str = "obstadiff.train_config";
+const KEY_NORMALIZER: &str = "obstadiff.normalizer";
+
+/// What a checkpoint's metadata holds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckpointMeta {
+    pub policy: PolicyConfig,
+    pub train: Option<TrainConfig>,
+    pub normalizer: Normalizer,
+}
+
+/// Safetensors bytes of `model` with the metadata in the header.
+pub fn checkpoint_bytes(model: &DiffusionModel, meta: &CheckpointMeta) -> Result<Vec<u8>> {
+    let mut store = SafetensorsStore::from_bytes(None)
+        .metadata(KEY_POLICY, to_toml(&meta.policy)?)
+        .metadata(
+            KEY_NORMALIZER,
+            serde_json::to_string(&meta.normalizer).map_err(|e| Error::Data(e.to_string()))?,
+        );
+    if let Some(train) = &meta.train {
+        store = store.metadata(KEY_TRAIN, to_toml(train)?);
+    }
+    model
+        .save_into(&mut store)
+        .map_err(|e| Error::Data(format!("serialising weights: {e}")))?;
+    store
+        .get_bytes()
+        .map_err(|e| Error::Data(format!("serialising weights: {e}")))
+}
+
+fn to_toml<T: serde::Serialize>(value: &T) -> Result<String> {
+    toml::to_string(value).map_err(|e| Error::Config(e.to_string()))
+}
+
+/// Writes a checkpoint atomically.
+pub fn save_checkpoint(path: &Path, model: &DiffusionModel, meta: &CheckpointMeta) -> Result<()> {
+    let bytes = checkpoint_bytes(model, meta)?;
+    write_atomic(path, &bytes)?;
+    Ok(())
+}
+
+/// Parses the metadata of safetensors `bytes` (the JSON header's `__metadata__`).
+pub fn read_meta(path: &Path, bytes: &[u8]) -> Result<CheckpointMeta> {
+    let bad = |m: String| Error::checkpoint(path, m);
+    let n = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize)
+        .ok_or_else(|| bad("shorter than a safetensors header".into()))?;
+    let header = bytes
+        .get(8..8usize.saturating_add(n))
+        .ok_or_else(|| bad(format!("header of {n} bytes is truncated")))?;
+    let header: serde_json::Value =
+        serde_json::from_slice(header).map_err(|e| bad(format!("header is not JSON: {e}")))?;
+    let meta = header
+        .get("__metadata__")
+        .ok_or_else(|| bad("no __metadata__ (not an obstadiff checkpoint)".into()))?;
+    let get = |key: &str| meta.get(key).and_then(|v| v.as_str());
+    let policy_text = get(KEY_POLICY).ok_or_else(|| bad(format!("metadata lacks {KEY_POLICY}")))?;
+    let policy: PolicyConfig =
+        toml::from_str(policy_text).map_err(|e| bad(format!("{KEY_POLICY}: {e}")))?;
+    let train = match get(KEY_TRAIN) {
+        Some(t) => Some(toml::from_str(t).map_err(|e| bad(format!("{KEY_TRAIN}: {e}")))?),
+        None => None,
+    };
+    let norm_text =
+        get(KEY_NORMALIZER).ok_or_else(|| bad(format!("metadata lacks {KEY_NORMALIZER}")))?;
+    let normalizer: Normalizer =
+        serde_json::from_str(norm_text).map_err(|e| bad(format!("{KEY_NORMALIZER}: {e}")))?;
+    normalizer.validate().map_err(|e| bad(e.to_string()))?;
+    Ok(CheckpointMeta {
+        policy,
+        train,
+        normalizer,
+    })
+}
+
+/// The fields of two policy configs that differ, as `key: checkpoint A, config B`.
+pub fn config_mismatch(stored: &PolicyConfig, expected: &PolicyConfig) -> Option<String> {
+    let table = |c: &PolicyConfig| toml::Table::try_from(c).unwrap_or_default();
+    let (a, b) = (table(stored), table(expected));
+    let diffs: Vec<String> = b
+        .iter()
+        .filter(|(k, v)| a.get(*k) != Some(*v))
+        .map(|(k, v)| {
+            let got = a.get(k).map_or("(missing)".to_string(), |x| x.to_string());
+            format!("policy.{k}: checkpoint {got}, config {v}")
+        })
+        .collect();
+    (!diffs.is_empty()).then(|| diffs.join("; "))
+}
+
+/// Loads weights into a model built from `bytes`' own config, after checking that config
+/// against `expected` when one is given.
+pub fn model_from_bytes(
+    path: &Path,
+    bytes: Vec<u8>,
+    expected: Option<&PolicyConfig>,
+    device: &Device,
+) -> Result<(DiffusionModel, CheckpointMeta)> {
+    let meta = read_meta(path, &bytes)?;
+    if let Some(expected) = expected
+        && let Some(mismatch) = config_mismatch(&meta.policy, expected)
+    {
+        return Err(Error::ConfigMismatch {
+            path: path.to_path_buf(),
+            mismatch,
+        });
+    }
+    meta.policy
+        .validate()
+        .map_err(|e| Error::checkpoint(path, e.to_string()))?;
+    let mut model = DiffusionModel::new(&meta.policy, device);
+    let mut store = SafetensorsStore::from_bytes(Some(bytes));
+    let result = model
+        .load_from(&mut store)
+        .map_err(|e| Error::checkpoint(path, format!("weights do not fit the model: {e}")))?;
+    if !result.errors.is_empty() || !result.missing.is_empty() {
+        return Err(Error::checkpoint(
+            path,
+            format!(
+                "weights do not fit the model: {} errors, missing {:?}",
+                result.errors.len(),
+                result.missing.iter().map(|m| &m.0).collect::<Vec<_>>()
+            ),
+        ));
+    }
+    Ok((model, meta))
+}
+
+/// Reads a checkpoint file; see [`model_from_bytes`].
+pub fn load_checkpoint(
+    path: &Path,
+    expected: Option<&PolicyConfig>,
+    device: &Device,
+) -> Result<(DiffusionModel, CheckpointMeta)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    model_from_bytes(path, bytes, expected, device)
+}

@@ -1,0 +1,246 @@
+//! `[policy]` and `[train]` configuration sections. `Default` is the paper's setting.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// Dimension of an action and of the end-effector pose: `[x, y, z, qx, qy, qz, qw]`.
+pub const POSE_DIM: usize = 7;
+
+/// The diffusion policy's architecture and sampling settings (§3.3–3.4, App. A.2).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// TOB height at the policy input (paper 240).
+    pub obs_height: usize,
+    /// TOB width at the policy input (paper 320).
+    pub obs_width: usize,
+    /// Predicted actions per chunk (paper 16).
+    pub horizon: usize,
+    /// Observation steps `T_o` (paper 2).
+    pub n_obs_steps: usize,
+    /// Actions executed per re-plan (paper 8).
+    pub n_action_steps: usize,
+    /// Channel widths of the mask and depth encoder branches (paper 32, 16).
+    pub mask_channels: usize,
+    pub depth_channels: usize,
+    /// U-Net channel widths per level (Diffusion Policy image configs: [512, 1024, 2048]).
+    pub down_dims: Vec<usize>,
+    /// U-Net temporal kernel size (5).
+    pub kernel_size: usize,
+    /// U-Net GroupNorm groups (8).
+    pub n_groups: usize,
+    /// Sinusoidal step-embedding width (128).
+    pub step_embed_dim: usize,
+    /// Diffusion steps `K` in training (100).
+    pub num_train_timesteps: usize,
+    /// DDIM steps per re-plan (paper 100).
+    pub num_inference_steps: usize,
+    /// Seed of the weight initialisation and of the sampling noise.
+    pub seed: u64,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            obs_height: 240,
+            obs_width: 320,
+            horizon: 16,
+            n_obs_steps: 2,
+            n_action_steps: 8,
+            mask_channels: 32,
+            depth_channels: 16,
+            down_dims: vec![512, 1024, 2048],
+            kernel_size: 5,
+            n_groups: 8,
+            step_embed_dim: 128,
+            num_train_timesteps: 100,
+            num_inference_steps: 100,
+            seed: 0,
+        }
+    }
+}
+
+impl PolicyConfig {
+    /// The quick preset's proposed values: 96×128 TOBs and U-Net widths [64, 128, 256]
+    /// (PyTorch reference: 4.1 ms per DDIM step on 2 cores); everything else as the paper.
+    pub fn quick() -> Self {
+        Self {
+            obs_height: 96,
+            obs_width: 128,
+            down_dims: vec![64, 128, 256],
+            ..Self::default()
+        }
+    }
+
+    /// Per-step condition width: 2·mask + 2·depth keypoint coordinates + the 7-D pose (103).
+    pub fn obs_feature_dim(&self) -> usize {
+        2 * self.mask_channels + 2 * self.depth_channels + POSE_DIM
+    }
+
+    /// Global condition width `T_o · 103` (206).
+    pub fn global_cond_dim(&self) -> usize {
+        self.n_obs_steps * self.obs_feature_dim()
+    }
+
+    /// Checks every constraint the model relies on.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(m));
+        if self.obs_height < 4 || self.obs_width < 4 {
+            return bad(format!(
+                "obs resolution {}×{} is below 4×4",
+                self.obs_height, self.obs_width
+            ));
+        }
+        if self.n_obs_steps == 0 || self.n_obs_steps > self.horizon {
+            return bad(format!(
+                "n_obs_steps = {} must be in 1..=horizon ({})",
+                self.n_obs_steps, self.horizon
+            ));
+        }
+        if self.n_action_steps == 0 || self.n_obs_steps - 1 + self.n_action_steps > self.horizon {
+            return bad(format!(
+                "n_action_steps = {} does not fit the horizon {} after {} observation steps",
+                self.n_action_steps, self.horizon, self.n_obs_steps
+            ));
+        }
+        for (name, c) in [("mask", self.mask_channels), ("depth", self.depth_channels)] {
+            if c == 0 || c % crate::encoder::GROUP_SIZE != 0 {
+                return bad(format!(
+                    "{name}_channels = {c} must be a positive multiple of {}",
+                    crate::encoder::GROUP_SIZE
+                ));
+            }
+        }
+        if self.down_dims.is_empty() {
+            return bad("down_dims is empty".into());
+        }
+        if let Some(d) = self
+            .down_dims
+            .iter()
+            .find(|&&d| d == 0 || d % self.n_groups != 0)
+        {
+            return bad(format!(
+                "down_dims entry {d} is not a positive multiple of n_groups = {}",
+                self.n_groups
+            ));
+        }
+        let factor = 1usize << (self.down_dims.len() - 1);
+        if self.horizon == 0 || !self.horizon.is_multiple_of(factor) {
+            return bad(format!(
+                "horizon {} must be divisible by 2^(levels − 1) = {factor}",
+                self.horizon
+            ));
+        }
+        if self.kernel_size.is_multiple_of(2) {
+            return bad(format!("kernel_size {} must be odd", self.kernel_size));
+        }
+        if self.step_embed_dim < 4 || !self.step_embed_dim.is_multiple_of(2) {
+            return bad(format!(
+                "step_embed_dim {} must be even and ≥ 4",
+                self.step_embed_dim
+            ));
+        }
+        if self.num_train_timesteps == 0
+            || self.num_inference_steps == 0
+            || self.num_inference_steps > self.num_train_timesteps
+        {
+            return bad(format!(
+                "need 1 ≤ num_inference_steps ({}) ≤ num_train_timesteps ({})",
+                self.num_inference_steps, self.num_train_timesteps
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Optimisation settings (Diffusion Policy's, App. A / REFERENCE-NOTES).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub batch_size: usize,
+    pub epochs: usize,
+    pub lr: f64,
+    pub weight_decay: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    /// AdamW epsilon, set explicitly (burn's default is 1e-5).
+    pub adam_eps: f64,
+    /// Linear warm-up steps of the cosine schedule.
+    pub warmup_steps: usize,
+    pub ema_power: f64,
+    pub ema_inv_gamma: f64,
+    pub ema_max_decay: f64,
+    /// Held-out episode fraction and split seed (paper: 10 %, 42).
+    pub val_ratio: f64,
+    pub split_seed: u64,
+    /// Stop after this many epochs without a lower validation loss; 0 disables.
+    pub patience: usize,
+    /// Seed of batch order and diffusion noise.
+    pub seed: u64,
+    /// Draw the progress bar (it is hidden anyway when stderr is not a terminal).
+    pub progress: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            batch_size: 32,
+            epochs: 250,
+            lr: 1e-4,
+            weight_decay: 1e-6,
+            beta1: 0.95,
+            beta2: 0.999,
+            adam_eps: 1e-8,
+            warmup_steps: 500,
+            ema_power: 0.75,
+            ema_inv_gamma: 1.0,
+            ema_max_decay: 0.9999,
+            val_ratio: 0.1,
+            split_seed: 42,
+            patience: 0,
+            seed: 0,
+            progress: true,
+        }
+    }
+}
+
+impl TrainConfig {
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(m));
+        if self.batch_size == 0 || self.epochs == 0 {
+            return bad("batch_size and epochs must be at least 1".into());
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad(format!("lr = {} must be positive", self.lr));
+        }
+        if !(0.0..1.0).contains(&self.val_ratio) {
+            return bad(format!("val_ratio = {} must be in [0, 1)", self.val_ratio));
+        }
+        if !(0.0..=1.0).contains(&self.ema_max_decay) || self.ema_inv_gamma <= 0.0 {
+            return bad("ema_max_decay must be in [0, 1] and ema_inv_gamma positive".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_paper_setting_and_valid() {
+        let p = PolicyConfig::default();
+        p.validate().unwrap();
+        assert_eq!(p.obs_feature_dim(), 103);
+        assert_eq!(p.global_cond_dim(), 206);
+        TrainConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_rejected() {
+        assert!(toml::from_str::<PolicyConfig>("down_dim = [1]").is_err());
+        let p: PolicyConfig = toml::from_str("down_dims = [16, 32]\nhorizon = 15").unwrap();
+        assert!(p.validate().unwrap_err().to_string().contains("divisible"));
+    }
+}

@@ -1,0 +1,109 @@
+//! Exponential moving average of the weights (Diffusion Policy's `EMAModel`): after the
+//! `n`-th optimiser step (counting from 0) the decay is `1 − (1 + s/inv_gamma)^(−power)`
+//! with `s = max(0, n − 1)`, 0 when `s = 0`, clamped to `[0, max_decay]`. Evaluation and the
+//! saved checkpoints use these weights.
+
+use std::collections::HashMap;
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::tensor::Tensor;
+
+use crate::model::DiffusionModel;
+
+/// EMA schedule constants.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EmaConfig {
+    pub power: f64,
+    pub inv_gamma: f64,
+    pub max_decay: f64,
+}
+
+impl EmaConfig {
+    /// Decay used at optimiser step `n` (0-based).
+    pub fn decay(&self, n: usize) -> f64 {
+        let s = n.saturating_sub(1) as f64;
+        if s <= 0.0 {
+            return 0.0;
+        }
+        (1.0 - (1.0 + s / self.inv_gamma).powf(-self.power)).clamp(0.0, self.max_decay)
+    }
+}
+
+/// The averaged copy of a model, on the plain (non-autodiff) device.
+#[derive(Clone, Debug)]
+pub struct Ema {
+    pub model: DiffusionModel,
+    pub config: EmaConfig,
+    /// Updates applied so far.
+    pub updates: usize,
+}
+
+struct Collect(HashMap<ParamId, Tensor<1>>);
+
+impl ModuleVisitor for Collect {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let t = param.val().inner().detach();
+        let n = t.shape().num_elements();
+        self.0.insert(param.id, t.reshape([n]));
+    }
+}
+
+struct Blend {
+    current: HashMap<ParamId, Tensor<1>>,
+    decay: f64,
+}
+
+impl ModuleMapper for Blend {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let id = param.id;
+        let Some(p) = self.current.remove(&id) else {
+            return param;
+        };
+        let decay = self.decay;
+        param.map(|e| {
+            let dims = e.dims();
+            e.mul_scalar(decay) + p.reshape(dims).mul_scalar(1.0 - decay)
+        })
+    }
+}
+
+impl Ema {
+    /// Starts from a copy of `model` (its parameter ids are shared, so updates match by id).
+    pub fn new(model: &DiffusionModel, config: EmaConfig) -> Self {
+        Self {
+            model: model.valid(),
+            config,
+            updates: 0,
+        }
+    }
+
+    /// Blends the current training weights into the average.
+    pub fn update(&mut self, model: &DiffusionModel) {
+        let mut collect = Collect(HashMap::new());
+        model.visit(&mut collect);
+        let mut blend = Blend {
+            current: collect.0,
+            decay: self.config.decay(self.updates),
+        };
+        self.model = self.model.clone().map(&mut blend);
+        self.updates += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decay_follows_diffusion_policy() {
+        let c = EmaConfig {
+            power: 0.75,
+            inv_gamma: 1.0,
+            max_decay: 0.9999,
+        };
+        assert_eq!(c.decay(0), 0.0);
+        assert_eq!(c.decay(1), 0.0);
+        assert!((c.decay(2) - (1.0 - 2f64.powf(-0.75))).abs() < 1e-12);
+        assert_eq!(c.decay(10_000_000), 0.9999);
+    }
+}

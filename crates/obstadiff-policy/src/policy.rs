@@ -1,0 +1,225 @@
+//! Inference: the trained (EMA) network sampling a chunk of 16 end-effector poses by DDIM,
+//! behind core's [`Policy`] trait.
+//!
+//! Per re-plan the encoder runs once on the `T_o` frames and the FiLM terms of the global
+//! condition are computed once; the step-embedding FiLM terms are computed once per
+//! scheduler (see [`crate::unet`]). Each denoising step then runs only the U-Net's
+//! convolutions. The initial noise comes from a ChaCha8 generator seeded with
+//! `config.seed` (so the same seed and observations give the same chunk).
+
+use std::path::Path;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use obstadiff_core::policy::{ActionChunk, ObsHistory, Policy};
+use obstadiff_core::pose::Pose;
+use obstadiff_core::tob::Tob;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+use crate::checkpoint::load_checkpoint;
+use crate::config::{POSE_DIM, PolicyConfig};
+use crate::model::DiffusionModel;
+use crate::normalizer::Normalizer;
+use crate::scheduler::{NoiseSchedule, Scheduler, SchedulerKind};
+use crate::unet::{GlobalFilm, StepFilm};
+use crate::{Error, Result};
+
+/// What stays fixed over the denoising steps of one re-plan.
+#[derive(Clone, Debug)]
+pub struct Conditioning {
+    batch: usize,
+    film: GlobalFilm,
+}
+
+/// The ObstaDiff alignment policy.
+#[derive(Debug)]
+pub struct DiffusionPolicy {
+    model: DiffusionModel,
+    config: PolicyConfig,
+    normalizer: Normalizer,
+    scheduler: Scheduler,
+    step_film: StepFilm,
+    rng: ChaCha8Rng,
+    device: Device,
+}
+
+impl DiffusionPolicy {
+    /// A policy from (EMA) weights; `model` must live on `device` without autodiff.
+    pub fn new(
+        model: DiffusionModel,
+        config: PolicyConfig,
+        normalizer: Normalizer,
+        device: Device,
+    ) -> Result<Self> {
+        config.validate()?;
+        normalizer.validate()?;
+        let schedule = NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?;
+        let scheduler = Scheduler::new(schedule, SchedulerKind::Ddim, config.num_inference_steps)?;
+        let step_film = model.unet.step_film(&scheduler.timesteps, &device);
+        let rng = ChaCha8Rng::seed_from_u64(config.seed);
+        Ok(Self {
+            model,
+            config,
+            normalizer,
+            scheduler,
+            step_film,
+            rng,
+            device,
+        })
+    }
+
+    /// Loads a checkpoint on the flex CPU device; with `expected`, a config that differs from
+    /// the checkpoint's is an error naming the differing keys.
+    pub fn load(path: &Path, expected: Option<&PolicyConfig>) -> Result<Self> {
+        let device = Device::flex();
+        let (model, meta) = load_checkpoint(path, expected, &device)?;
+        Self::new(model, meta.policy, meta.normalizer, device)
+    }
+
+    pub fn config(&self) -> &PolicyConfig {
+        &self.config
+    }
+
+    pub fn normalizer(&self) -> &Normalizer {
+        &self.normalizer
+    }
+
+    /// Changes the number of DDIM steps per re-plan (recomputes the step FiLM cache).
+    pub fn set_inference_steps(&mut self, steps: usize) -> Result<()> {
+        let scheduler =
+            Scheduler::new(self.scheduler.schedule.clone(), SchedulerKind::Ddim, steps)?;
+        self.step_film = self
+            .model
+            .unet
+            .step_film(&scheduler.timesteps, &self.device);
+        self.scheduler = scheduler;
+        self.config.num_inference_steps = steps;
+        Ok(())
+    }
+
+    /// Restarts the noise generator.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+
+    /// Encodes `batch · T_o` frames: `tobs` (4×H×W each, `[0, 1]`) and raw poses (7 each).
+    pub fn condition(&self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Conditioning> {
+        let c = &self.config;
+        let rows = batch * c.n_obs_steps;
+        let frame = Tob::CHANNELS * c.obs_height * c.obs_width;
+        if batch == 0 || tobs.len() != rows * frame || poses.len() != rows * POSE_DIM {
+            return Err(Error::Data(format!(
+                "expected {rows} frames of 4×{}×{} and {rows} poses, got {} TOB values and {} pose values",
+                c.obs_height,
+                c.obs_width,
+                tobs.len(),
+                poses.len()
+            )));
+        }
+        let mut poses = poses.to_vec();
+        self.normalizer.ee_pose.normalize(&mut poses);
+        let tobs = Tensor::<4>::from_data(
+            TensorData::new(tobs.to_vec(), [rows, 4, c.obs_height, c.obs_width]),
+            &self.device,
+        );
+        let poses = Tensor::<2>::from_data(TensorData::new(poses, [rows, POSE_DIM]), &self.device);
+        let global = self.model.global_cond(tobs, poses, batch);
+        Ok(Conditioning {
+            batch,
+            film: self.model.unet.global_film(global),
+        })
+    }
+
+    /// Initial noise for a batch, `batch × horizon × 7`.
+    pub fn initial_noise(&mut self, batch: usize) -> Vec<f32> {
+        (0..batch * self.config.horizon * POSE_DIM)
+            .map(|_| self.rng.sample(StandardNormal))
+            .collect()
+    }
+
+    /// One DDIM step (`index` into the scheduler's timesteps) on normalised actions `x`.
+    pub fn denoise_step(&mut self, cond: &Conditioning, x: &mut [f32], index: usize) -> Result<()> {
+        let shape = [cond.batch, self.config.horizon, POSE_DIM];
+        let sample = Tensor::<3>::from_data(TensorData::new(x.to_vec(), shape), &self.device);
+        let eps: Vec<f32> = self
+            .model
+            .unet
+            .forward_cached(sample, &self.step_film, index, &cond.film)
+            .into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| Error::Data(format!("reading the U-Net output: {e:?}")))?;
+        self.scheduler.step(&eps, index, x, &mut self.rng);
+        Ok(())
+    }
+
+    /// A full re-plan: raw action values `batch × horizon × 7` (quaternions not yet
+    /// normalised).
+    pub fn plan(&mut self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Vec<f32>> {
+        let cond = self.condition(tobs, poses, batch)?;
+        let mut x = self.initial_noise(batch);
+        for index in 0..self.scheduler.timesteps.len() {
+            self.denoise_step(&cond, &mut x, index)?;
+        }
+        self.normalizer.action.unnormalize(&mut x);
+        Ok(x)
+    }
+
+    fn gather(&self, histories: &[&ObsHistory]) -> Result<(Vec<f32>, Vec<f32>)> {
+        let c = &self.config;
+        let mut tobs = Vec::new();
+        let mut poses = Vec::new();
+        for (i, h) in histories.iter().enumerate() {
+            if !h.is_ready() || h.n_obs_steps() != c.n_obs_steps {
+                return Err(Error::Data(format!(
+                    "history {i} holds {} of the {} frames the policy needs",
+                    h.frames().len(),
+                    c.n_obs_steps
+                )));
+            }
+            for f in h.frames() {
+                if f.tob.shape() != [Tob::CHANNELS, c.obs_height, c.obs_width]
+                    || f.tob.data.len() != Tob::CHANNELS * c.obs_height * c.obs_width
+                {
+                    return Err(Error::Data(format!(
+                        "history {i}: TOB is {}×{}, the policy expects {}×{}",
+                        f.tob.height, f.tob.width, c.obs_height, c.obs_width
+                    )));
+                }
+                tobs.extend_from_slice(&f.tob.data);
+                poses.extend_from_slice(&f.ee_pose.to_vec7_f32());
+            }
+        }
+        Ok((tobs, poses))
+    }
+}
+
+impl Policy for DiffusionPolicy {
+    type Error = Error;
+
+    fn n_obs_steps(&self) -> usize {
+        self.config.n_obs_steps
+    }
+
+    fn horizon(&self) -> usize {
+        self.config.horizon
+    }
+
+    fn predict_batch(&mut self, histories: &[&ObsHistory]) -> Result<Vec<ActionChunk>> {
+        if histories.is_empty() {
+            return Ok(Vec::new());
+        }
+        let (tobs, poses) = self.gather(histories)?;
+        let actions = self.plan(&tobs, &poses, histories.len())?;
+        actions
+            .chunks(self.config.horizon * POSE_DIM)
+            .map(|chunk| {
+                let poses = chunk
+                    .chunks(POSE_DIM)
+                    .map(Pose::from_vec7_f32)
+                    .collect::<std::result::Result<Vec<_>, _>>()?;
+                Ok(ActionChunk { poses })
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,203 @@
+//! Speed measurements on synthetic inputs (random weights, random TOBs): one denoising
+//! step and one full re-plan at batch 1, and training throughput — what
+//! `obstadiff bench policy` prints and the criterion benches time.
+
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::tensor::Device;
+use obstadiff_core::sampler::{SequenceSampler, SequenceSpec};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::Result;
+use crate::config::{POSE_DIM, PolicyConfig, TrainConfig};
+use crate::data::TrainingSet;
+use crate::ema::{Ema, EmaConfig};
+use crate::model::DiffusionModel;
+use crate::normalizer::{MinMax, Normalizer};
+use crate::policy::DiffusionPolicy;
+use crate::scheduler::NoiseSchedule;
+use crate::train::Batcher;
+
+/// Measured figures; field names are the keys of `obstadiff bench policy --json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct SpeedReport {
+    pub down_dims: Vec<usize>,
+    pub obs_hw: [usize; 2],
+    pub ddim_steps: usize,
+    pub batch: usize,
+    pub threads: usize,
+    pub unet_params: usize,
+    pub encoder_params: usize,
+    /// Median of one DDIM step (U-Net forward + scheduler update), batch 1.
+    pub step_ms: f64,
+    /// Median of one re-plan: encoder on `T_o` frames + `ddim_steps` steps, batch 1.
+    pub replan_ms: f64,
+    /// Training throughput at `batch`: forward, backward, AdamW and EMA update.
+    pub train_samples_per_s: f64,
+}
+
+/// Threads the flex backend's rayon pool uses.
+pub fn threads() -> usize {
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// Random frames: `n` TOBs (masks one-hot per pixel, depth uniform) and poses.
+pub fn synthetic_frames(
+    config: &PolicyConfig,
+    n: usize,
+    seed: u64,
+) -> (Vec<f32>, Vec<[f32; POSE_DIM]>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let hw = config.obs_height * config.obs_width;
+    let mut tobs = vec![0.0f32; n * 4 * hw];
+    for f in 0..n {
+        let t = &mut tobs[f * 4 * hw..(f + 1) * 4 * hw];
+        for p in 0..hw {
+            t[rng.random_range(0..3) * hw + p] = 1.0;
+            t[3 * hw + p] = rng.random();
+        }
+    }
+    let poses = (0..n)
+        .map(|_| {
+            let mut p = [0.0f32; POSE_DIM];
+            for v in &mut p[..3] {
+                *v = rng.random_range(-0.5..0.5);
+            }
+            p[6] = 1.0;
+            p
+        })
+        .collect();
+    (tobs, poses)
+}
+
+/// Normaliser mapping `[−1, 1]` to itself in every dimension.
+fn unit_normalizer() -> Result<Normalizer> {
+    let rows = [[-1.0f32; POSE_DIM], [1.0f32; POSE_DIM]];
+    let m = MinMax::fit(rows.iter().map(|r| &r[..]), POSE_DIM)?;
+    Ok(Normalizer {
+        action: m.clone(),
+        ee_pose: m,
+    })
+}
+
+/// A policy with freshly initialised weights, for timing.
+pub fn synthetic_policy(config: &PolicyConfig) -> Result<DiffusionPolicy> {
+    let device = Device::flex();
+    let model = DiffusionModel::new(config, &device);
+    DiffusionPolicy::new(model, config.clone(), unit_normalizer()?, device)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Runs the measurements: `step_reps` timed denoising steps, `replans` timed re-plans and
+/// `train_steps` timed optimiser steps (each after one untimed warm-up).
+pub fn measure(
+    config: &PolicyConfig,
+    train: &TrainConfig,
+    step_reps: usize,
+    replans: usize,
+    train_steps: usize,
+) -> Result<SpeedReport> {
+    config.validate()?;
+    let mut policy = synthetic_policy(config)?;
+    let (tobs, poses) = synthetic_frames(config, config.n_obs_steps, 1);
+    let flat_poses: Vec<f32> = poses.iter().flatten().copied().collect();
+
+    let cond = policy.condition(&tobs, &flat_poses, 1)?;
+    let mut x = policy.initial_noise(1);
+    policy.denoise_step(&cond, &mut x, 0)?;
+    let n = config.num_inference_steps;
+    let mut steps = Vec::new();
+    for r in 0..step_reps.max(1) {
+        let t = Instant::now();
+        policy.denoise_step(&cond, &mut x, r % n)?;
+        steps.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    policy.plan(&tobs, &flat_poses, 1)?;
+    let mut plans = Vec::new();
+    for _ in 0..replans.max(1) {
+        let t = Instant::now();
+        policy.plan(&tobs, &flat_poses, 1)?;
+        plans.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let model = DiffusionModel::new(config, &Device::flex());
+    let report = SpeedReport {
+        down_dims: config.down_dims.clone(),
+        obs_hw: [config.obs_height, config.obs_width],
+        ddim_steps: n,
+        batch: 1,
+        threads: threads(),
+        unet_params: model.unet.num_params(),
+        encoder_params: model.encoder.num_params(),
+        step_ms: median(steps),
+        replan_ms: median(plans),
+        train_samples_per_s: train_throughput(config, train, train_steps)?,
+    };
+    Ok(report)
+}
+
+/// Samples per second of full training steps at `train.batch_size`.
+pub fn train_throughput(config: &PolicyConfig, train: &TrainConfig, steps: usize) -> Result<f64> {
+    let frames = config.horizon + 4;
+    let (tobs, poses) = synthetic_frames(config, frames, 2);
+    let data = TrainingSet::new(
+        config.obs_height,
+        config.obs_width,
+        tobs,
+        poses.clone(),
+        poses,
+        vec![frames as u64],
+    )?;
+    let spec =
+        SequenceSpec::diffusion_policy(config.horizon, config.n_obs_steps, config.n_action_steps);
+    let sampler = SequenceSampler::new(data.episode_ends(), &[0], spec)?;
+    let schedule = NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?;
+    let normalizer = unit_normalizer()?;
+    let ad = Device::flex().autodiff();
+    let mut model = DiffusionModel::new(config, &ad);
+    let mut ema = Ema::new(
+        &model,
+        EmaConfig {
+            power: train.ema_power,
+            inv_gamma: train.ema_inv_gamma,
+            max_decay: train.ema_max_decay,
+        },
+    );
+    let mut optim = AdamWConfig::new()
+        .with_epsilon(train.adam_eps as f32)
+        .init();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let samples: Vec<usize> = (0..train.batch_size).map(|i| i % sampler.len()).collect();
+    let batcher = Batcher {
+        data: &data,
+        policy: config,
+        normalizer: &normalizer,
+        schedule: &schedule,
+    };
+    let mut elapsed = 0.0;
+    for i in 0..=steps.max(1) {
+        let t = Instant::now();
+        let batch = batcher.batch(&sampler, &samples, &mut rng);
+        let loss = model.loss(&batch, config, &ad);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(train.lr, model, grads);
+        ema.update(&model);
+        // Wait for the step to finish before reading the clock.
+        let _ = loss.inner().into_data();
+        if i > 0 {
+            elapsed += t.elapsed().as_secs_f64();
+        }
+    }
+    Ok((steps.max(1) * train.batch_size) as f64 / elapsed)
+}

@@ -1,0 +1,498 @@
+//! Training (§3.4): ε-prediction MSE, AdamW, cosine learning rate with linear warm-up, EMA
+//! of the weights, per-epoch validation on held-out episodes, `last`/`best` checkpoints,
+//! early stopping and resume.
+//!
+//! Choices where the paper is silent (Diffusion Policy's unless said): samples are
+//! reshuffled every epoch by a ChaCha8 generator seeded with `(seed, epoch)`, the last batch
+//! of an epoch may be smaller, the learning rate follows diffusers'
+//! `get_cosine_schedule_with_warmup` over all steps of all epochs; the validation loss is
+//! computed with the EMA weights (the ones saved and deployed) and a fixed noise seed, so
+//! epochs compare on the same noise; `best` is the lowest validation loss (or the lowest
+//! training loss when there is no validation episode).
+//!
+//! Files in `out_dir`: `last.safetensors`, `best.safetensors`, `resume.bin` (training and
+//! EMA weights, optimiser state and counters, for `resume`), `train_log.csv`, `loss.png`,
+//! `config.toml` and `normalizer.json`. Each file is written atomically, `best` before
+//! `resume.bin` before `last`, so a kill at any moment loses at most the current epoch.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device};
+use indicatif::{ProgressBar, ProgressStyle};
+use obstadiff_core::config::write_atomic;
+use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
+use rand::seq::SliceRandom;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{CheckpointMeta, save_checkpoint};
+use crate::config::{POSE_DIM, PolicyConfig, TrainConfig};
+use crate::data::TrainingSet;
+use crate::ema::{Ema, EmaConfig};
+use crate::model::{Batch, DiffusionModel};
+use crate::normalizer::{MinMax, Normalizer};
+use crate::plot::plot_losses;
+use crate::scheduler::NoiseSchedule;
+use crate::{Error, Result};
+
+const RESUME_MAGIC: &[u8; 16] = b"OBSTADIFF-RESUME";
+
+/// One row of `train_log.csv`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochLog {
+    pub epoch: usize,
+    pub step: usize,
+    pub train_loss: f64,
+    pub val_loss: Option<f64>,
+    pub lr: f64,
+    pub samples_per_s: f64,
+}
+
+/// Outcome of [`train`].
+#[derive(Clone, Debug)]
+pub struct TrainReport {
+    pub log: Vec<EpochLog>,
+    pub best_loss: f64,
+    pub stopped_early: bool,
+    /// Epoch a resumed run continued after, if it resumed.
+    pub resumed_after: Option<usize>,
+    pub best_checkpoint: PathBuf,
+    pub last_checkpoint: PathBuf,
+}
+
+/// Counters saved in `resume.bin`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct ResumeState {
+    policy: PolicyConfig,
+    train: TrainConfig,
+    normalizer: Normalizer,
+    step: usize,
+    ema_updates: usize,
+    best_loss: f64,
+    epochs_since_best: usize,
+    log: Vec<EpochLog>,
+    blob_sizes: [usize; 3],
+}
+
+/// diffusers' cosine schedule with linear warm-up.
+pub fn cosine_lr(base: f64, step: usize, warmup: usize, total: usize) -> f64 {
+    if step < warmup {
+        return base * step as f64 / warmup.max(1) as f64;
+    }
+    let progress = (step - warmup) as f64 / (total.saturating_sub(warmup)).max(1) as f64;
+    base * (0.5 * (1.0 + (std::f64::consts::PI * progress).cos())).max(0.0)
+}
+
+/// Min–max statistics of actions and poses over the frames of `episodes`.
+pub fn fit_normalizer(data: &TrainingSet, episodes: &[usize]) -> Result<Normalizer> {
+    let frames = || episodes.iter().flat_map(|&e| data.episode_frames(e));
+    Ok(Normalizer {
+        action: MinMax::fit(frames().map(|i| &data.action(i)[..]), POSE_DIM)?,
+        ee_pose: MinMax::fit(frames().map(|i| &data.ee_pose(i)[..]), POSE_DIM)?,
+    })
+}
+
+/// Turns sampler windows into noised batches.
+pub(crate) struct Batcher<'a> {
+    pub data: &'a TrainingSet,
+    pub policy: &'a PolicyConfig,
+    pub normalizer: &'a Normalizer,
+    pub schedule: &'a NoiseSchedule,
+}
+
+impl Batcher<'_> {
+    /// A batch of the windows `samples` of `sampler`, noised at random diffusion steps.
+    pub(crate) fn batch(
+        &self,
+        sampler: &SequenceSampler,
+        samples: &[usize],
+        rng: &mut ChaCha8Rng,
+    ) -> Batch {
+        let (h, t_o) = (self.policy.horizon, self.policy.n_obs_steps);
+        let mut batch = Batch {
+            size: samples.len(),
+            tobs: Vec::with_capacity(
+                samples.len() * t_o * 4 * self.data.height() * self.data.width(),
+            ),
+            poses: Vec::with_capacity(samples.len() * t_o * POSE_DIM),
+            noisy_actions: Vec::with_capacity(samples.len() * h * POSE_DIM),
+            noise: Vec::with_capacity(samples.len() * h * POSE_DIM),
+            timesteps: Vec::with_capacity(samples.len()),
+        };
+        for &s in samples {
+            let frames = sampler.frames(s).unwrap_or_default();
+            for &f in &frames[..t_o] {
+                batch.tobs.extend_from_slice(self.data.tob(f));
+                batch.poses.extend_from_slice(self.data.ee_pose(f));
+            }
+            let mut actions: Vec<f32> = frames.iter().flat_map(|&f| *self.data.action(f)).collect();
+            self.normalizer.action.normalize(&mut actions);
+            let noise: Vec<f32> = (0..actions.len())
+                .map(|_| rng.sample(StandardNormal))
+                .collect();
+            let k = rng.random_range(0..self.schedule.num_train_timesteps());
+            self.schedule.add_noise(&mut actions, &noise, k);
+            batch.noisy_actions.extend(actions);
+            batch.noise.extend(noise);
+            batch.timesteps.push(k);
+        }
+        self.normalizer.ee_pose.normalize(&mut batch.poses);
+        batch
+    }
+}
+
+fn scalar(t: burn::tensor::Tensor<1>) -> Result<f64> {
+    let v: Vec<f32> = t
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| Error::Data(format!("reading the loss: {e:?}")))?;
+    Ok(v.first().copied().unwrap_or(f32::NAN) as f64)
+}
+
+/// Mean loss over every window of `sampler`, with noise from a fixed seed.
+fn evaluate(
+    model: &DiffusionModel,
+    batcher: &Batcher,
+    sampler: &SequenceSampler,
+    train: &TrainConfig,
+    device: &Device,
+) -> Result<f64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(train.seed ^ 0x7661_6c5f_6c6f_7373);
+    let idx: Vec<usize> = (0..sampler.len()).collect();
+    let (mut sum, mut n) = (0.0, 0usize);
+    for chunk in idx.chunks(train.batch_size) {
+        let batch = batcher.batch(sampler, chunk, &mut rng);
+        sum += scalar(model.loss(&batch, batcher.policy, device))? * chunk.len() as f64;
+        n += chunk.len();
+    }
+    Ok(sum / n.max(1) as f64)
+}
+
+fn write_log(path: &Path, log: &[EpochLog]) -> Result<()> {
+    let mut s = String::from("epoch,step,train_loss,val_loss,lr,samples_per_s\n");
+    for r in log {
+        let val = r.val_loss.map_or(String::new(), |v| format!("{v:.6e}"));
+        s.push_str(&format!(
+            "{},{},{:.6e},{},{:.6e},{:.2}\n",
+            r.epoch, r.step, r.train_loss, val, r.lr, r.samples_per_s
+        ));
+    }
+    write_atomic(path, s.as_bytes())?;
+    Ok(())
+}
+
+fn record_bytes(model: DiffusionModel) -> Result<Vec<u8>> {
+    let bytes = model
+        .into_record()
+        .into_bytes()
+        .map_err(|e| Error::Data(format!("serialising weights: {e:?}")))?;
+    Ok(bytes.to_vec())
+}
+
+fn load_record(path: &Path, model: DiffusionModel, bytes: &[u8]) -> Result<DiffusionModel> {
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec()))
+        .map_err(|e| Error::checkpoint(path, format!("{e:?}")))?;
+    model
+        .try_load_record(record)
+        .map_err(|e| Error::checkpoint(path, format!("{e:?}")))
+}
+
+/// The training configs must agree with a resumed run's, except the stopping settings.
+fn resume_mismatch(stored: &TrainConfig, now: &TrainConfig) -> Option<String> {
+    let strip = |c: &TrainConfig| TrainConfig {
+        epochs: 0,
+        patience: 0,
+        progress: false,
+        ..c.clone()
+    };
+    (strip(stored) != strip(now))
+        .then(|| format!("train config differs: resume.bin has {stored:?}, config is {now:?}"))
+}
+
+/// Trains the policy on `data` and writes checkpoints, the log and the loss plot to
+/// `out_dir`. With `resume`, continues from `out_dir/resume.bin` when it exists.
+pub fn train(
+    data: &TrainingSet,
+    policy: &PolicyConfig,
+    train: &TrainConfig,
+    out_dir: &Path,
+    resume: bool,
+) -> Result<TrainReport> {
+    policy.validate()?;
+    train.validate()?;
+    if data.height() != policy.obs_height || data.width() != policy.obs_width {
+        return Err(Error::Data(format!(
+            "training TOBs are {}×{}, policy.obs_height×obs_width is {}×{}",
+            data.height(),
+            data.width(),
+            policy.obs_height,
+            policy.obs_width
+        )));
+    }
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+    let (train_eps, val_eps) = split_episodes(data.n_episodes(), train.val_ratio, train.split_seed);
+    let spec =
+        SequenceSpec::diffusion_policy(policy.horizon, policy.n_obs_steps, policy.n_action_steps);
+    let train_sampler = SequenceSampler::new(data.episode_ends(), &train_eps, spec)?;
+    let val_sampler = SequenceSampler::new(data.episode_ends(), &val_eps, spec)?;
+    if train_sampler.is_empty() {
+        return Err(Error::Data(
+            "no training window (episodes too short?)".into(),
+        ));
+    }
+    let schedule = NoiseSchedule::squaredcos_cap_v2(policy.num_train_timesteps)?;
+    let plain = Device::flex();
+    let ad = plain.clone().autodiff();
+
+    let mut model = DiffusionModel::new(policy, &ad);
+    let ema_config = EmaConfig {
+        power: train.ema_power,
+        inv_gamma: train.ema_inv_gamma,
+        max_decay: train.ema_max_decay,
+    };
+    let mut ema = Ema::new(&model, ema_config);
+    let mut optim = AdamWConfig::new()
+        .with_beta_1(train.beta1 as f32)
+        .with_beta_2(train.beta2 as f32)
+        .with_epsilon(train.adam_eps as f32)
+        .with_weight_decay(train.weight_decay as f32)
+        .init();
+    let mut normalizer = fit_normalizer(data, &train_eps)?;
+    let (mut step, mut best_loss, mut epochs_since_best) = (0usize, f64::INFINITY, 0usize);
+    let mut log: Vec<EpochLog> = Vec::new();
+    let mut resumed_after = None;
+
+    let resume_path = out_dir.join("resume.bin");
+    if resume && resume_path.exists() {
+        let bytes = std::fs::read(&resume_path).map_err(|e| Error::io(&resume_path, e))?;
+        let bad = |m: &str| Error::checkpoint(&resume_path, m);
+        if bytes.get(..16) != Some(&RESUME_MAGIC[..]) {
+            return Err(bad("not a resume file"));
+        }
+        let n = u64::from_le_bytes(
+            bytes
+                .get(16..24)
+                .ok_or_else(|| bad("truncated"))?
+                .try_into()
+                .unwrap_or([0; 8]),
+        ) as usize;
+        let header = bytes
+            .get(24..24 + n)
+            .ok_or_else(|| bad("truncated header"))?;
+        let state: ResumeState = serde_json::from_slice(header).map_err(|e| bad(&e.to_string()))?;
+        if let Some(m) = crate::checkpoint::config_mismatch(&state.policy, policy) {
+            return Err(Error::ConfigMismatch {
+                path: resume_path.clone(),
+                mismatch: m,
+            });
+        }
+        if let Some(m) = resume_mismatch(&state.train, train) {
+            return Err(Error::ConfigMismatch {
+                path: resume_path.clone(),
+                mismatch: m,
+            });
+        }
+        let mut off = 24 + n;
+        let mut blobs = Vec::new();
+        for size in state.blob_sizes {
+            blobs.push(
+                bytes
+                    .get(off..off + size)
+                    .ok_or_else(|| bad("truncated blob"))?,
+            );
+            off += size;
+        }
+        model = load_record(&resume_path, model, blobs[0])?;
+        ema.model = load_record(&resume_path, ema.model, blobs[1])?;
+        ema.updates = state.ema_updates;
+        optim = optim
+            .from_bytes(Bytes::from_bytes_vec(blobs[2].to_vec()))
+            .map_err(|e| Error::checkpoint(&resume_path, format!("optimiser state: {e:?}")))?;
+        normalizer = state.normalizer;
+        step = state.step;
+        best_loss = state.best_loss;
+        epochs_since_best = state.epochs_since_best;
+        resumed_after = state.log.last().map(|r| r.epoch);
+        log = state.log;
+    }
+
+    write_atomic(
+        &out_dir.join("config.toml"),
+        toml::to_string(&ConfigFile {
+            policy: policy.clone(),
+            train: train.clone(),
+        })
+        .map_err(|e| Error::Config(e.to_string()))?
+        .as_bytes(),
+    )?;
+    write_atomic(
+        &out_dir.join("normalizer.json"),
+        serde_json::to_string_pretty(&normalizer)
+            .map_err(|e| Error::Data(e.to_string()))?
+            .as_bytes(),
+    )?;
+
+    let steps_per_epoch = train_sampler.len().div_ceil(train.batch_size);
+    let total_steps = steps_per_epoch * train.epochs;
+    let meta = CheckpointMeta {
+        policy: policy.clone(),
+        train: Some(train.clone()),
+        normalizer: normalizer.clone(),
+    };
+    let batcher = Batcher {
+        data,
+        policy,
+        normalizer: &normalizer,
+        schedule: &schedule,
+    };
+    let best_path = out_dir.join("best.safetensors");
+    let last_path = out_dir.join("last.safetensors");
+    let first_epoch = log.last().map_or(1, |r| r.epoch + 1);
+    let mut stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
+
+    for epoch in first_epoch..=train.epochs {
+        if stopped_early {
+            break;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            train.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64,
+        );
+        let mut order: Vec<usize> = (0..train_sampler.len()).collect();
+        order.shuffle(&mut rng);
+        let bar = if train.progress {
+            ProgressBar::new(steps_per_epoch as u64)
+        } else {
+            ProgressBar::hidden()
+        };
+        bar.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_prefix(format!("epoch {epoch}/{}", train.epochs));
+        let started = Instant::now();
+        let (mut loss_sum, mut seen) = (0.0, 0usize);
+        let mut lr = cosine_lr(train.lr, step, train.warmup_steps, total_steps);
+        for chunk in order.chunks(train.batch_size) {
+            let batch = batcher.batch(&train_sampler, chunk, &mut rng);
+            let loss = model.loss(&batch, policy, &ad);
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            lr = cosine_lr(train.lr, step, train.warmup_steps, total_steps);
+            model = optim.step(lr, model, grads);
+            ema.update(&model);
+            step += 1;
+            loss_sum += scalar(loss.inner())? * chunk.len() as f64;
+            seen += chunk.len();
+            let rate = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
+            bar.set_message(format!(
+                "loss {:.4} lr {lr:.2e} {rate:.1} samples/s",
+                loss_sum / seen as f64
+            ));
+            bar.inc(1);
+        }
+        let samples_per_s = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
+        bar.finish_and_clear();
+        let train_loss = loss_sum / seen.max(1) as f64;
+        if !train_loss.is_finite() {
+            return Err(Error::Data(format!(
+                "training loss became {train_loss} at epoch {epoch}"
+            )));
+        }
+        let val_loss = if val_sampler.is_empty() {
+            None
+        } else {
+            Some(evaluate(&ema.model, &batcher, &val_sampler, train, &plain)?)
+        };
+        let score = val_loss.unwrap_or(train_loss);
+        if score < best_loss {
+            best_loss = score;
+            epochs_since_best = 0;
+            save_checkpoint(&best_path, &ema.model, &meta)?;
+        } else {
+            epochs_since_best += 1;
+        }
+        log.push(EpochLog {
+            epoch,
+            step,
+            train_loss,
+            val_loss,
+            lr,
+            samples_per_s,
+        });
+        if train.progress {
+            let val = val_loss.map_or(String::new(), |v| format!(", val {v:.4}"));
+            eprintln!(
+                "epoch {epoch}/{}: train {train_loss:.4}{val}, {samples_per_s:.1} samples/s",
+                train.epochs
+            );
+        }
+        let blobs = [
+            record_bytes(model.clone())?,
+            record_bytes(ema.model.clone())?,
+            optim
+                .into_bytes()
+                .map_err(|e| Error::Data(format!("serialising optimiser state: {e:?}")))?
+                .to_vec(),
+        ];
+        let state = ResumeState {
+            policy: policy.clone(),
+            train: train.clone(),
+            normalizer: normalizer.clone(),
+            step,
+            ema_updates: ema.updates,
+            best_loss,
+            epochs_since_best,
+            log: log.clone(),
+            blob_sizes: blobs.each_ref().map(|b| b.len()),
+        };
+        let header = serde_json::to_vec(&state).map_err(|e| Error::Data(e.to_string()))?;
+        let mut file =
+            Vec::with_capacity(24 + header.len() + blobs.iter().map(Vec::len).sum::<usize>());
+        file.extend_from_slice(RESUME_MAGIC);
+        file.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        file.extend_from_slice(&header);
+        for b in &blobs {
+            file.extend_from_slice(b);
+        }
+        write_atomic(&resume_path, &file)?;
+        save_checkpoint(&last_path, &ema.model, &meta)?;
+        write_log(&out_dir.join("train_log.csv"), &log)?;
+        let train_curve: Vec<f64> = log.iter().map(|r| r.train_loss).collect();
+        let val_curve: Vec<Option<f64>> = log.iter().map(|r| r.val_loss).collect();
+        plot_losses(&out_dir.join("loss.png"), &train_curve, &val_curve)?;
+        stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
+    }
+    Ok(TrainReport {
+        log,
+        best_loss,
+        stopped_early,
+        resumed_after,
+        best_checkpoint: best_path,
+        last_checkpoint: last_path,
+    })
+}
+
+/// `config.toml` of a run directory.
+#[derive(Serialize)]
+struct ConfigFile {
+    policy: PolicyConfig,
+    train: TrainConfig,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lr_warms_up_then_decays_to_zero() {
+        assert_eq!(cosine_lr(1e-4, 0, 500, 10_000), 0.0);
+        assert!((cosine_lr(1e-4, 250, 500, 10_000) - 5e-5).abs() < 1e-12);
+        assert!((cosine_lr(1e-4, 500, 500, 10_000) - 1e-4).abs() < 1e-12);
+        assert!(cosine_lr(1e-4, 10_000, 500, 10_000).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,418 @@
+//! Conditional 1-D U-Net of Diffusion Policy (`ConditionalUnet1D`), predicting the noise ε of
+//! an action sequence given the diffusion step and a global condition (the encoded
+//! observations).
+//!
+//! As the reference: sinusoidal step embedding → Linear(d, 4d) → Mish → Linear(4d, d);
+//! condition = [step embedding, global condition]; residual blocks with FiLM (scale and
+//! bias); two blocks per level then a stride-2 conv (not after the last level); two mid
+//! blocks; up path over the reversed levels but the first, each concatenating the skip of
+//! the same resolution, then a transposed conv; final conv block + 1×1 conv. The finest
+//! skip is left unused, exactly as in the reference.
+//!
+//! FiLM is `Linear(Mish([s; g]))` with `s` the step embedding and `g` the global condition;
+//! because Mish acts per element, this equals `W_s·Mish(s) + W_g·Mish(g) + b`. Inference
+//! uses that split: the step part is computed once per scheduler timestep
+//! ([`StepFilm`]) and the global part once per re-plan ([`GlobalFilm`]), so a denoising
+//! step runs only the convolutions.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
+use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
+use burn::tensor::activation::mish;
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// U-Net architecture.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UnetConfig {
+    /// Action dimension (7).
+    pub input_dim: usize,
+    pub global_cond_dim: usize,
+    pub step_embed_dim: usize,
+    pub down_dims: Vec<usize>,
+    pub kernel_size: usize,
+    pub n_groups: usize,
+}
+
+impl UnetConfig {
+    fn cond_dim(&self) -> usize {
+        self.step_embed_dim + self.global_cond_dim
+    }
+}
+
+/// Conv1d (padding k/2) → GroupNorm → Mish.
+#[derive(Module, Debug)]
+pub struct Conv1dBlock {
+    conv: Conv1d,
+    norm: GroupNorm,
+}
+
+impl Conv1dBlock {
+    pub fn new(c_in: usize, c_out: usize, kernel: usize, n_groups: usize, device: &Device) -> Self {
+        let p = kernel / 2;
+        Self {
+            conv: Conv1dConfig::new(c_in, c_out, kernel)
+                .with_padding(PaddingConfig1d::Explicit(p, p))
+                .init(device),
+            norm: GroupNormConfig::new(n_groups, c_out).init(device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        mish(self.norm.forward(self.conv.forward(x)))
+    }
+}
+
+/// Two conv blocks with FiLM between them and a residual path.
+#[derive(Module, Debug)]
+pub struct ConditionalResidualBlock1d {
+    block1: Conv1dBlock,
+    block2: Conv1dBlock,
+    /// `Linear(cond, 2C)`: first half scale, second half bias.
+    cond_encoder: Linear,
+    residual: Option<Conv1d>,
+    channels: usize,
+}
+
+impl ConditionalResidualBlock1d {
+    pub fn new(
+        c_in: usize,
+        c_out: usize,
+        cond_dim: usize,
+        config: &UnetConfig,
+        device: &Device,
+    ) -> Self {
+        let (k, g) = (config.kernel_size, config.n_groups);
+        Self {
+            block1: Conv1dBlock::new(c_in, c_out, k, g, device),
+            block2: Conv1dBlock::new(c_out, c_out, k, g, device),
+            cond_encoder: LinearConfig::new(cond_dim, 2 * c_out).init(device),
+            residual: (c_in != c_out).then(|| Conv1dConfig::new(c_in, c_out, 1).init(device)),
+            channels: c_out,
+        }
+    }
+
+    /// FiLM vector `[B, 2C]` from the full condition `[B, cond_dim]`.
+    pub fn film(&self, cond: Tensor<2>) -> Tensor<2> {
+        self.cond_encoder.forward(mish(cond))
+    }
+
+    /// Step part `W_s·Mish(s) + b` for `mish_step [B, d_step]`.
+    fn film_step(&self, mish_step: Tensor<2>) -> Tensor<2> {
+        let w = self.cond_encoder.weight.val();
+        let [_, out] = w.dims();
+        let d = mish_step.dims()[1];
+        let mut y = mish_step.matmul(w.slice([0..d, 0..out]));
+        if let Some(b) = &self.cond_encoder.bias {
+            y = y + b.val().unsqueeze_dim(0);
+        }
+        y
+    }
+
+    /// Global part `W_g·Mish(g)` for `mish_global [B, d_global]`, given the step width.
+    fn film_global(&self, mish_global: Tensor<2>, step_dim: usize) -> Tensor<2> {
+        let w = self.cond_encoder.weight.val();
+        let [rows, out] = w.dims();
+        mish_global.matmul(w.slice([step_dim..rows, 0..out]))
+    }
+
+    /// `x [B, C_in, T]`, `film [B, 2C]` → `[B, C, T]`.
+    pub fn forward(&self, x: Tensor<3>, film: Tensor<2>) -> Tensor<3> {
+        let [b, _] = film.dims();
+        let c = self.channels;
+        let film = film.reshape([b, 2, c]);
+        let scale = film.clone().slice([0..b, 0..1, 0..c]).reshape([b, c, 1]);
+        let bias = film.slice([0..b, 1..2, 0..c]).reshape([b, c, 1]);
+        let out = self.block1.forward(x.clone()) * scale + bias;
+        let out = self.block2.forward(out);
+        let res = match &self.residual {
+            Some(conv) => conv.forward(x),
+            None => x,
+        };
+        out + res
+    }
+}
+
+/// One resolution level: two residual blocks and an optional resampling conv.
+#[derive(Module, Debug)]
+pub struct DownLevel {
+    res1: ConditionalResidualBlock1d,
+    res2: ConditionalResidualBlock1d,
+    downsample: Option<Conv1d>,
+}
+
+#[derive(Module, Debug)]
+pub struct UpLevel {
+    res1: ConditionalResidualBlock1d,
+    res2: ConditionalResidualBlock1d,
+    upsample: ConvTranspose1d,
+}
+
+/// Sinusoidal embedding `[sin(t·f), cos(t·f)]`, `f_i = exp(−i·ln(10000)/(half − 1))`.
+pub fn sinusoidal_embedding(timesteps: &[usize], dim: usize) -> Vec<f32> {
+    let half = dim / 2;
+    let scale = (10000f64).ln() / (half as f64 - 1.0);
+    let mut out = Vec::with_capacity(timesteps.len() * dim);
+    for &t in timesteps {
+        let args: Vec<f64> = (0..half)
+            .map(|i| t as f64 * (-(i as f64) * scale).exp())
+            .collect();
+        out.extend(args.iter().map(|a| a.sin() as f32));
+        out.extend(args.iter().map(|a| a.cos() as f32));
+    }
+    out
+}
+
+/// Step-dependent FiLM terms of every residual block, one row per timestep.
+#[derive(Clone, Debug)]
+pub struct StepFilm {
+    /// Per block `[n_timesteps, 2C]`.
+    terms: Vec<Tensor<2>>,
+}
+
+/// Condition-dependent FiLM terms of every residual block for one batch of observations.
+#[derive(Clone, Debug)]
+pub struct GlobalFilm {
+    /// Per block `[B, 2C]`.
+    terms: Vec<Tensor<2>>,
+}
+
+/// The noise-prediction network.
+#[derive(Module, Debug)]
+pub struct ConditionalUnet1d {
+    step_mlp1: Linear,
+    step_mlp2: Linear,
+    down: Vec<DownLevel>,
+    mid: Vec<ConditionalResidualBlock1d>,
+    up: Vec<UpLevel>,
+    final_block: Conv1dBlock,
+    final_conv: Conv1d,
+    step_embed_dim: usize,
+}
+
+impl ConditionalUnet1d {
+    pub fn new(config: &UnetConfig, device: &Device) -> Self {
+        let d = config.step_embed_dim;
+        let cond = config.cond_dim();
+        let mut dims = vec![config.input_dim];
+        dims.extend(&config.down_dims);
+        let pairs: Vec<(usize, usize)> = dims.windows(2).map(|w| (w[0], w[1])).collect();
+        let crb = |i, o| ConditionalResidualBlock1d::new(i, o, cond, config, device);
+        let down = pairs
+            .iter()
+            .enumerate()
+            .map(|(i, &(c_in, c_out))| DownLevel {
+                res1: crb(c_in, c_out),
+                res2: crb(c_out, c_out),
+                downsample: (i + 1 < pairs.len()).then(|| {
+                    Conv1dConfig::new(c_out, c_out, 3)
+                        .with_stride(2)
+                        .with_padding(PaddingConfig1d::Explicit(1, 1))
+                        .init(device)
+                }),
+            })
+            .collect();
+        let mid_dim = *dims.last().unwrap_or(&config.input_dim);
+        let mid = vec![crb(mid_dim, mid_dim), crb(mid_dim, mid_dim)];
+        let up = pairs[1..]
+            .iter()
+            .rev()
+            .map(|&(c_in, c_out)| UpLevel {
+                res1: crb(2 * c_out, c_in),
+                res2: crb(c_in, c_in),
+                upsample: ConvTranspose1dConfig::new([c_in, c_in], 4)
+                    .with_stride(2)
+                    .with_padding(1)
+                    .init(device),
+            })
+            .collect();
+        let start = config.down_dims[0];
+        Self {
+            step_mlp1: LinearConfig::new(d, 4 * d).init(device),
+            step_mlp2: LinearConfig::new(4 * d, d).init(device),
+            down,
+            mid,
+            up,
+            final_block: Conv1dBlock::new(
+                start,
+                start,
+                config.kernel_size,
+                config.n_groups,
+                device,
+            ),
+            final_conv: Conv1dConfig::new(start, config.input_dim, 1).init(device),
+            step_embed_dim: d,
+        }
+    }
+
+    /// Residual blocks in the order [`Self::forward_film`] consumes FiLM terms.
+    fn blocks(&self) -> Vec<&ConditionalResidualBlock1d> {
+        let mut v = Vec::new();
+        for l in &self.down {
+            v.extend([&l.res1, &l.res2]);
+        }
+        v.extend(self.mid.iter());
+        for l in &self.up {
+            v.extend([&l.res1, &l.res2]);
+        }
+        v
+    }
+
+    /// Step embedding after the MLP: `[B, d]`.
+    pub fn step_embedding(&self, timesteps: &[usize], device: &Device) -> Tensor<2> {
+        let d = self.step_embed_dim;
+        let sin = sinusoidal_embedding(timesteps, d);
+        let x = Tensor::<2>::from_data(TensorData::new(sin, [timesteps.len(), d]), device);
+        self.step_mlp2.forward(mish(self.step_mlp1.forward(x)))
+    }
+
+    /// ε prediction for `sample [B, T, A]` at `timesteps` (one per row) and
+    /// `global_cond [B, G]` → `[B, T, A]`. Used in training.
+    pub fn forward(
+        &self,
+        sample: Tensor<3>,
+        timesteps: &[usize],
+        global_cond: Tensor<2>,
+    ) -> Tensor<3> {
+        let step = self.step_embedding(timesteps, &sample.device());
+        let cond = Tensor::cat(vec![step, global_cond], 1);
+        let films: Vec<Tensor<2>> = self.blocks().iter().map(|b| b.film(cond.clone())).collect();
+        self.forward_film(sample, &films)
+    }
+
+    /// FiLM step terms for the given scheduler timesteps.
+    pub fn step_film(&self, timesteps: &[usize], device: &Device) -> StepFilm {
+        let s = mish(self.step_embedding(timesteps, device));
+        StepFilm {
+            terms: self
+                .blocks()
+                .iter()
+                .map(|b| b.film_step(s.clone()))
+                .collect(),
+        }
+    }
+
+    /// FiLM global terms for a batch of conditions `[B, G]`.
+    pub fn global_film(&self, global_cond: Tensor<2>) -> GlobalFilm {
+        let g = mish(global_cond);
+        GlobalFilm {
+            terms: self
+                .blocks()
+                .iter()
+                .map(|b| b.film_global(g.clone(), self.step_embed_dim))
+                .collect(),
+        }
+    }
+
+    /// ε prediction using cached FiLM terms: row `index` of `step` (the timestep) plus the
+    /// per-sample `global` terms.
+    pub fn forward_cached(
+        &self,
+        sample: Tensor<3>,
+        step: &StepFilm,
+        index: usize,
+        global: &GlobalFilm,
+    ) -> Tensor<3> {
+        let films: Vec<Tensor<2>> = step
+            .terms
+            .iter()
+            .zip(&global.terms)
+            .map(|(s, g)| {
+                let [_, w] = s.dims();
+                g.clone() + s.clone().slice([index..index + 1, 0..w])
+            })
+            .collect();
+        self.forward_film(sample, &films)
+    }
+
+    fn forward_film(&self, sample: Tensor<3>, films: &[Tensor<2>]) -> Tensor<3> {
+        let mut films = films.iter().cloned();
+        let mut next = || films.next().expect("one FiLM term per residual block");
+        let mut x = sample.swap_dims(1, 2);
+        let mut skips = Vec::with_capacity(self.down.len());
+        for l in &self.down {
+            x = l.res1.forward(x, next());
+            x = l.res2.forward(x, next());
+            skips.push(x.clone());
+            if let Some(ds) = &l.downsample {
+                x = ds.forward(x);
+            }
+        }
+        for m in &self.mid {
+            x = m.forward(x, next());
+        }
+        for l in &self.up {
+            let skip = skips.pop().expect("one skip per up level");
+            x = Tensor::cat(vec![x, skip], 1);
+            x = l.res1.forward(x, next());
+            x = l.res2.forward(x, next());
+            x = l.upsample.forward(x);
+        }
+        let x = self.final_conv.forward(self.final_block.forward(x));
+        x.swap_dims(1, 2)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> UnetConfig {
+        UnetConfig {
+            input_dim: 7,
+            global_cond_dim: 10,
+            step_embed_dim: 16,
+            down_dims: vec![16, 32, 64],
+            kernel_size: 5,
+            n_groups: 8,
+        }
+    }
+
+    #[test]
+    fn blocks_keep_shapes() {
+        let device = Device::flex();
+        let c = config();
+        let b = Conv1dBlock::new(7, 16, 5, 8, &device);
+        assert_eq!(
+            b.forward(Tensor::zeros([2, 7, 16], &device)).dims(),
+            [2, 16, 16]
+        );
+        let r = ConditionalResidualBlock1d::new(7, 16, 26, &c, &device);
+        let y = r.forward(
+            Tensor::zeros([2, 7, 16], &device),
+            Tensor::zeros([2, 32], &device),
+        );
+        assert_eq!(y.dims(), [2, 16, 16]);
+        assert_eq!(sinusoidal_embedding(&[0, 5], 16).len(), 32);
+    }
+
+    #[test]
+    fn unet_maps_sequences_to_sequences_and_cache_agrees() {
+        let device = Device::flex();
+        let c = config();
+        let net = ConditionalUnet1d::new(&c, &device);
+        assert_eq!(net.down.len(), 3);
+        assert_eq!(net.up.len(), 2);
+        let x = Tensor::<3>::random(
+            [2, 16, 7],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let g = Tensor::<2>::random(
+            [2, 10],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let y = net.forward(x.clone(), &[7, 7], g.clone());
+        assert_eq!(y.dims(), [2, 16, 7]);
+        let step = net.step_film(&[3, 7], &device);
+        let y2 = net.forward_cached(x, &step, 1, &net.global_film(g));
+        let a: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
+        let b: Vec<f32> = y2.into_data().try_to_vec::<f32>().unwrap();
+        let max = a
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f32::max);
+        assert!(max < 1e-4, "cached FiLM differs by {max}");
+    }
+}

@@ -1,0 +1,210 @@
+//! End-to-end: a tiny policy overfits two demonstrations, checkpoints round-trip, a
+//! mismatched config is named, and training resumes where it stopped.
+
+use obstadiff_core::frame::{DepthImage, RgbImage};
+use obstadiff_core::policy::{ObsHistory, Policy, PolicyFrame};
+use obstadiff_core::pose::Pose;
+use obstadiff_core::tob::Tob;
+use obstadiff_policy::checkpoint::load_checkpoint;
+use obstadiff_policy::{DiffusionPolicy, Error, PolicyConfig, TrainConfig, TrainingSet, train};
+
+const H: usize = 16;
+const W: usize = 16;
+const LEN: usize = 20;
+
+fn tiny_policy() -> PolicyConfig {
+    PolicyConfig {
+        obs_height: H,
+        obs_width: W,
+        mask_channels: 16,
+        depth_channels: 16,
+        down_dims: vec![16, 32],
+        step_embed_dim: 16,
+        num_inference_steps: 10,
+        ..PolicyConfig::default()
+    }
+}
+
+/// Episode 0: target on the left, the arm moves +x; episode 1: target on the right, −x.
+fn demo_tob(episode: usize) -> Vec<f32> {
+    let mut t = vec![0.0f32; 4 * H * W];
+    for y in 0..H {
+        for x in 0..W {
+            let target = if episode == 0 { x < 4 } else { x >= W - 4 } && (6..10).contains(&y);
+            t[y * W + x] = if target { 0.0 } else { 1.0 };
+            t[2 * H * W + y * W + x] = if target { 1.0 } else { 0.0 };
+            t[3 * H * W + y * W + x] = 0.5;
+        }
+    }
+    t
+}
+
+fn demo_action(episode: usize, i: usize) -> [f32; 7] {
+    let s = i as f32 / (LEN - 1) as f32;
+    let sign = if episode == 0 { 1.0 } else { -1.0 };
+    [sign * s, 0.5 * episode as f32, 0.2, 0.0, 0.0, 0.0, 1.0]
+}
+
+fn demos() -> TrainingSet {
+    let (mut tobs, mut poses, mut actions) = (Vec::new(), Vec::new(), Vec::new());
+    for ep in 0..2 {
+        for i in 0..LEN {
+            tobs.extend(demo_tob(ep));
+            poses.push(demo_action(ep, i.saturating_sub(1)));
+            actions.push(demo_action(ep, i));
+        }
+    }
+    TrainingSet::new(H, W, tobs, poses, actions, vec![LEN as u64, 2 * LEN as u64]).unwrap()
+}
+
+fn history(episode: usize) -> ObsHistory {
+    let mut h = ObsHistory::new(2).unwrap();
+    h.push(PolicyFrame {
+        rgb: RgbImage::new(1, 1),
+        depth: DepthImage::new(1, 1),
+        tob: Tob {
+            height: H as u32,
+            width: W as u32,
+            data: demo_tob(episode),
+        },
+        ee_pose: Pose::from_vec7_f32(&demo_action(episode, 0)).unwrap(),
+    });
+    h
+}
+
+/// About 2 minutes on 2 cores: `cargo test -p obstadiff-policy -- --ignored`.
+#[test]
+#[ignore = "slow: thousands of optimiser steps"]
+fn tiny_policy_overfits_two_demonstrations() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = tiny_policy();
+    let train_cfg = TrainConfig {
+        batch_size: 4,
+        epochs: 150,
+        lr: 1e-3,
+        warmup_steps: 20,
+        ema_max_decay: 0.95,
+        val_ratio: 0.0,
+        progress: false,
+        ..TrainConfig::default()
+    };
+    let report = train(&demos(), &policy, &train_cfg, dir.path(), false).unwrap();
+    eprintln!(
+        "{:?}",
+        report.log.iter().map(|r| r.train_loss).collect::<Vec<_>>()
+    );
+    let first = report.log.first().unwrap().train_loss;
+    let last = report.log.last().unwrap().train_loss;
+    assert!(
+        last * 10.0 <= first,
+        "loss fell only from {first} to {last}"
+    );
+    for f in [
+        "best.safetensors",
+        "last.safetensors",
+        "resume.bin",
+        "train_log.csv",
+        "loss.png",
+        "config.toml",
+        "normalizer.json",
+    ] {
+        assert!(dir.path().join(f).exists(), "{f} missing");
+    }
+
+    let mut p = DiffusionPolicy::load(&report.last_checkpoint, Some(&policy)).unwrap();
+    for ep in 0..2 {
+        let chunk = p.predict(&history(ep)).unwrap();
+        assert_eq!(chunk.poses.len(), 16);
+        // The first window repeats frame 0 once (pad_before = 1).
+        for (k, pose) in chunk.poses.iter().enumerate() {
+            let want = demo_action(ep, k.saturating_sub(1));
+            let got = pose.to_vec7_f32();
+            for d in 0..3 {
+                assert!(
+                    (got[d] - want[d]).abs() < 0.15,
+                    "episode {ep}, step {k}, dim {d}: {got:?} vs {want:?}"
+                );
+            }
+            assert!((pose.rotation.quaternion().norm() - 1.0).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn checkpoint_round_trips_and_mismatch_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = tiny_policy();
+    let train_cfg = TrainConfig {
+        batch_size: 16,
+        epochs: 1,
+        val_ratio: 0.0,
+        progress: false,
+        ..TrainConfig::default()
+    };
+    let report = train(&demos(), &policy, &train_cfg, dir.path(), false).unwrap();
+    let mut a = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
+    let mut b = DiffusionPolicy::load(&report.last_checkpoint, Some(&policy)).unwrap();
+    let h = history(0);
+    assert_eq!(a.predict(&h).unwrap(), b.predict(&h).unwrap());
+
+    let other = PolicyConfig {
+        down_dims: vec![32, 64],
+        ..policy.clone()
+    };
+    let err = load_checkpoint(
+        &report.last_checkpoint,
+        Some(&other),
+        &burn::tensor::Device::flex(),
+    )
+    .unwrap_err();
+    assert!(matches!(err, Error::ConfigMismatch { .. }));
+    let msg = err.to_string();
+    assert!(
+        msg.contains("policy.down_dims") && msg.contains("[16, 32]") && msg.contains("[32, 64]"),
+        "{msg}"
+    );
+
+    let garbage = dir.path().join("garbage.safetensors");
+    std::fs::write(&garbage, b"not a checkpoint").unwrap();
+    assert!(DiffusionPolicy::load(&garbage, None).is_err());
+}
+
+#[test]
+fn training_resumes_after_the_last_finished_epoch() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = tiny_policy();
+    let mut cfg = TrainConfig {
+        batch_size: 16,
+        epochs: 2,
+        val_ratio: 0.5,
+        progress: false,
+        ..TrainConfig::default()
+    };
+    let first = train(&demos(), &policy, &cfg, dir.path(), true).unwrap();
+    assert_eq!(first.resumed_after, None);
+    assert!(first.log.iter().all(|r| r.val_loss.is_some()));
+    // Same epochs again: nothing left to do.
+    let again = train(&demos(), &policy, &cfg, dir.path(), true).unwrap();
+    assert_eq!(
+        (again.resumed_after, again.log.clone()),
+        (Some(2), first.log.clone())
+    );
+    cfg.epochs = 3;
+    let resumed = train(&demos(), &policy, &cfg, dir.path(), true).unwrap();
+    assert_eq!(resumed.resumed_after, Some(2));
+    assert_eq!(resumed.log[..2], first.log[..]);
+    let per_epoch = first.log[0].step;
+    assert_eq!(
+        (resumed.log.len(), resumed.log[2].epoch, resumed.log[2].step),
+        (3, 3, 3 * per_epoch)
+    );
+    // A changed architecture cannot resume.
+    let other = PolicyConfig {
+        kernel_size: 3,
+        ..policy.clone()
+    };
+    let err = train(&demos(), &other, &cfg, dir.path(), true).unwrap_err();
+    assert!(err.to_string().contains("policy.kernel_size"), "{err}");
+    let csv = std::fs::read_to_string(dir.path().join("train_log.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4);
+}
