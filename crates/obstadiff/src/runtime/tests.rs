@@ -157,22 +157,22 @@ fn library() -> ReplayLibrary {
     }])
 }
 
+/// One episode in a fresh world from home.
+fn episode(rt: &Runtime<'_>, policy: &mut Creep) -> EpisodeLog {
+    let mut world = PointWorld {
+        ee: home(),
+        time: 0.0,
+    };
+    rt.run_episode(&mut world, &(), &mut TruthDetector, policy)
+        .unwrap()
+}
+
 #[test]
 fn executes_eight_actions_of_each_chunk() {
     let lib = ReplayLibrary::default();
     let rt = Runtime::new(params(false, 20), &lib);
     let mut policy = Creep { calls: 0 };
-    let log = rt
-        .run_episode(
-            &mut PointWorld {
-                ee: home(),
-                time: 0.0,
-            },
-            &(),
-            &mut TruthDetector,
-            &mut policy,
-        )
-        .unwrap();
+    let log = episode(&rt, &mut policy);
     assert_eq!(log.ending, Ending::StepLimit);
     assert_eq!(log.steps.len(), 20);
     // Re-plans at steps 0, 8 and 16 only.
@@ -196,17 +196,7 @@ fn switches_at_first_step_the_rule_holds_and_replays_relative_to_current_pose() 
     let lib = library();
     let rt = Runtime::new(params(true, 100), &lib);
     let mut policy = Creep { calls: 0 };
-    let log = rt
-        .run_episode(
-            &mut PointWorld {
-                ee: home(),
-                time: 0.0,
-            },
-            &(),
-            &mut TruthDetector,
-            &mut policy,
-        )
-        .unwrap();
+    let log = episode(&rt, &mut policy);
     // Depth at step k is 500 − 10k mm; 310 at k = 19 (> 305), 300 at k = 20.
     assert_eq!(log.switch_step, Some(20));
     assert_eq!(log.replay_entry, Some(0));
@@ -245,17 +235,7 @@ fn exhausted_replay_and_no_switch_end_as_failures() {
         ..library().entries()[0].clone()
     }]);
     let rt = Runtime::new(params(true, 100), &short);
-    let log = rt
-        .run_episode(
-            &mut PointWorld {
-                ee: home(),
-                time: 0.0,
-            },
-            &(),
-            &mut TruthDetector,
-            &mut Creep { calls: 0 },
-        )
-        .unwrap();
+    let log = episode(&rt, &mut Creep { calls: 0 });
     assert_eq!(log.ending, Ending::ReplayExhausted);
     assert_eq!(
         log.outcome("olg", 0).violation.as_deref(),
@@ -265,17 +245,7 @@ fn exhausted_replay_and_no_switch_end_as_failures() {
     // Without switching, 30 steps of 1 cm never reach the target 0.5 m away: a timeout.
     let lib = library();
     let rt = Runtime::new(params(false, 30), &lib);
-    let log = rt
-        .run_episode(
-            &mut PointWorld {
-                ee: home(),
-                time: 0.0,
-            },
-            &(),
-            &mut TruthDetector,
-            &mut Creep { calls: 0 },
-        )
-        .unwrap();
+    let log = episode(&rt, &mut Creep { calls: 0 });
     assert_eq!(log.switch_step, None);
     let out = log.outcome("tpg", 1);
     assert!(!out.success);
