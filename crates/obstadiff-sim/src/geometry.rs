@@ -153,6 +153,12 @@ impl Aabb {
         }
     }
 
+    /// Surface area (0 for an empty box).
+    pub fn area(&self) -> f64 {
+        let e = (self.max - self.min).sup(&V3::zeros());
+        2.0 * (e.x * e.y + e.y * e.z + e.z * e.x)
+    }
+
     pub fn center(&self) -> V3 {
         (self.min + self.max) * 0.5
     }
