@@ -156,3 +156,55 @@ pub fn load_checkpoint(
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     model_from_bytes(path, bytes, expected, device)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::normalizer::MinMax;
+    use burn::module::{Module, ModuleMapper, Param};
+    use burn::tensor::Tensor;
+
+    struct Shift;
+    impl ModuleMapper for Shift {
+        fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            p.map(|t| t.add_scalar(0.25))
+        }
+    }
+
+    #[test]
+    fn saved_weights_are_the_loaded_weights() {
+        let config = PolicyConfig {
+            obs_height: 8,
+            obs_width: 8,
+            mask_channels: 16,
+            depth_channels: 16,
+            down_dims: vec![16, 32],
+            step_embed_dim: 16,
+            ..PolicyConfig::default()
+        };
+        let device = Device::flex();
+        // Not the fresh initialisation that loading starts from.
+        let model = DiffusionModel::new(&config, &device).map(&mut Shift);
+        let rows = [[-1.0f32; 7], [1.0f32; 7]];
+        let m = MinMax::fit(rows.iter().map(|r| &r[..]), 7).unwrap();
+        let meta = CheckpointMeta {
+            policy: config.clone(),
+            train: None,
+            normalizer: Normalizer {
+                action: m.clone(),
+                ee_pose: m,
+            },
+        };
+        let bytes = checkpoint_bytes(&model, &meta).unwrap();
+        let (loaded, meta2) =
+            model_from_bytes(Path::new("x"), bytes, Some(&config), &device).unwrap();
+        assert_eq!(meta2, meta);
+        let w = |m: &DiffusionModel| -> Vec<f32> {
+            let x = Tensor::<3>::ones([1, 16, 7], &device);
+            let g = Tensor::<2>::ones([1, config.global_cond_dim()], &device);
+            m.unet.forward(x, &[3], g).into_data().try_to_vec().unwrap()
+        };
+        assert_eq!(w(&model), w(&loaded));
+        assert_ne!(w(&DiffusionModel::new(&config, &device)), w(&loaded));
+    }
+}

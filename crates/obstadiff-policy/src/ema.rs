@@ -95,6 +95,59 @@ mod tests {
     use super::*;
 
     #[test]
+    fn first_updates_copy_the_trained_weights() {
+        use crate::config::PolicyConfig;
+        use burn::module::ModuleVisitor;
+        struct Sum(f64);
+        impl ModuleVisitor for Sum {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                let v: Vec<f32> = p.val().inner().into_data().try_to_vec().unwrap();
+                self.0 += v.iter().map(|x| f64::from(x.abs())).sum::<f64>();
+            }
+        }
+        let sum = |m: &DiffusionModel| {
+            let mut s = Sum(0.0);
+            m.visit(&mut s);
+            s.0
+        };
+        let config = PolicyConfig {
+            obs_height: 8,
+            obs_width: 8,
+            mask_channels: 16,
+            depth_channels: 16,
+            down_dims: vec![16, 32],
+            step_embed_dim: 16,
+            ..PolicyConfig::default()
+        };
+        let device = burn::tensor::Device::flex();
+        let model = DiffusionModel::new(&config, &device);
+        let mut ema = Ema::new(
+            &model,
+            EmaConfig {
+                power: 0.75,
+                inv_gamma: 1.0,
+                max_decay: 0.9999,
+            },
+        );
+        // A different model with the same parameter ids: every weight doubled.
+        let doubled = model.clone().map(&mut Blend {
+            current: HashMap::new(),
+            decay: 1.0,
+        });
+        struct Double;
+        impl ModuleMapper for Double {
+            fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                p.map(|t| t.mul_scalar(2.0))
+            }
+        }
+        let doubled = doubled.map(&mut Double);
+        ema.update(&doubled);
+        let (a, b) = (sum(&ema.model), sum(&doubled));
+        assert!((a - b).abs() < 1e-3 * b, "EMA {a} vs model {b}");
+        assert!((sum(&model) * 2.0 - b).abs() < 1e-3 * b);
+    }
+
+    #[test]
     fn decay_follows_diffusion_policy() {
         let c = EmaConfig {
             power: 0.75,

@@ -39,6 +39,32 @@ impl UnetConfig {
     }
 }
 
+/// Stride-1 Conv1d with `k / 2` zero padding as im2col + one matrix product: on burn-flex
+/// this is 1.5–4.5× faster than its direct `conv1d` at the U-Net's sizes (batch 1, 64–512
+/// channels, 4–16 steps; measured in this crate), in the forward and the backward pass.
+/// The weights stay in burn's `Conv1d` module, so checkpoints are unchanged.
+pub fn conv1d_same(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
+    let w = conv.weight.val();
+    let [b, c, t] = x.dims();
+    let [c_out, _, k] = w.dims();
+    let cols = if k == 1 {
+        x
+    } else {
+        let p = k / 2;
+        let zeros = Tensor::<3>::zeros([b, c, p], &x.device());
+        let padded = Tensor::cat(vec![zeros.clone(), x, zeros], 2);
+        let shifted: Vec<Tensor<3>> = (0..k)
+            .map(|j| padded.clone().slice([0..b, 0..c, j..j + t]))
+            .collect();
+        Tensor::stack::<4>(shifted, 2).reshape([b, c * k, t])
+    };
+    let y = w.reshape([1, c_out, c * k]).matmul(cols);
+    match &conv.bias {
+        Some(bias) => y + bias.val().reshape([1, c_out, 1]),
+        None => y,
+    }
+}
+
 /// Conv1d (padding k/2) → GroupNorm → Mish.
 #[derive(Module, Debug)]
 pub struct Conv1dBlock {
@@ -58,7 +84,7 @@ impl Conv1dBlock {
     }
 
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        mish(self.norm.forward(self.conv.forward(x)))
+        mish(self.norm.forward(conv1d_same(&self.conv, x)))
     }
 }
 
@@ -125,7 +151,7 @@ impl ConditionalResidualBlock1d {
         let out = self.block1.forward(x.clone()) * scale + bias;
         let out = self.block2.forward(out);
         let res = match &self.residual {
-            Some(conv) => conv.forward(x),
+            Some(conv) => conv1d_same(conv, x),
             None => x,
         };
         out + res
@@ -347,7 +373,7 @@ impl ConditionalUnet1d {
             x = l.res2.forward(x, next());
             x = l.upsample.forward(x);
         }
-        let x = self.final_conv.forward(self.final_block.forward(x));
+        let x = conv1d_same(&self.final_conv, self.final_block.forward(x));
         x.swap_dims(1, 2)
     }
 }
@@ -383,6 +409,29 @@ mod tests {
         );
         assert_eq!(y.dims(), [2, 16, 16]);
         assert_eq!(sinusoidal_embedding(&[0, 5], 16).len(), 32);
+    }
+
+    #[test]
+    fn im2col_conv_matches_burn_conv1d() {
+        let device = Device::flex();
+        for k in [1, 5] {
+            let conv = Conv1dConfig::new(6, 4, k)
+                .with_padding(PaddingConfig1d::Explicit(k / 2, k / 2))
+                .init(&device);
+            let x = Tensor::<3>::random(
+                [2, 6, 8],
+                burn::tensor::Distribution::Normal(0.0, 1.0),
+                &device,
+            );
+            let a: Vec<f32> = conv.forward(x.clone()).into_data().try_to_vec().unwrap();
+            let b: Vec<f32> = conv1d_same(&conv, x).into_data().try_to_vec().unwrap();
+            let max = a
+                .iter()
+                .zip(&b)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0, f32::max);
+            assert!(max < 1e-5, "k = {k}: {max}");
+        }
     }
 
     #[test]

@@ -10,7 +10,7 @@ use obstadiff_policy::{DiffusionPolicy, Error, PolicyConfig, TrainConfig, Traini
 
 const H: usize = 16;
 const W: usize = 16;
-const LEN: usize = 20;
+const LEN: usize = 60;
 
 fn tiny_policy() -> PolicyConfig {
     PolicyConfig {
@@ -72,15 +72,17 @@ fn history(episode: usize) -> ObsHistory {
     h
 }
 
-/// About 2 minutes on 2 cores: `cargo test -p obstadiff-policy -- --ignored`.
+/// About 2 minutes on 2 cores in release (4200 optimiser steps):
+/// `cargo test --release -p obstadiff-policy -- --ignored`. The loss criterion holds; the
+/// DDIM-sample tolerance does not yet (samples land ~0.7 off in x): known open problem.
 #[test]
-#[ignore = "slow: thousands of optimiser steps"]
+#[ignore = "slow (4200 steps); DDIM samples not yet within tolerance"]
 fn tiny_policy_overfits_two_demonstrations() {
     let dir = tempfile::tempdir().unwrap();
     let policy = tiny_policy();
     let train_cfg = TrainConfig {
-        batch_size: 4,
-        epochs: 150,
+        batch_size: 8,
+        epochs: 300,
         lr: 1e-3,
         warmup_steps: 20,
         ema_max_decay: 0.95,
