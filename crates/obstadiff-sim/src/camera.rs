@@ -10,7 +10,7 @@
 //! < 2 % at 4 m, modelled as stereo error `σ = k z²` with
 //! `k = subpixel / (f_depth · b) = 0.08 / (337 · 0.095) ≈ 0.0025 /m`.
 
-use nalgebra::{Matrix3, UnitQuaternion};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use obstadiff_core::Pose;
 
 use crate::config::SimConfig;
@@ -75,7 +75,7 @@ impl Intrinsics {
 /// 10 cm behind the tip, so the gripper stays just below the image.
 pub fn camera_in_tool() -> Pose {
     let m = Matrix3::new(0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
-    let r = UnitQuaternion::from_matrix(&m);
+    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
     Pose::new(V3::new(-0.07, 0.0, -0.10), r)
 }
 

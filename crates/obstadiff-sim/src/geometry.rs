@@ -234,8 +234,9 @@ enum SolidKind {
     },
 }
 
-/// Samples per side of a leaf outline polygon used for distance queries.
-const LEAF_OUTLINE_SAMPLES: usize = 16;
+/// Samples per side of a leaf outline polygon used for distance queries (the camera uses
+/// the exact outline; 10 per side keeps the contact outline within ~2 mm of it).
+const LEAF_OUTLINE_SAMPLES: usize = 10;
 
 impl Solid {
     pub fn new(shape: &Shape) -> Self {
@@ -552,6 +553,26 @@ impl Solid {
             }
             _ => false,
         }
+    }
+
+    /// Like [`Solid::segment_distance`], but only exact up to `limit`: when the
+    /// distance exceeds `limit` it may return any value above `limit` (cheap bounds
+    /// first: bounding sphere, and for a leaf its plane).
+    pub fn segment_distance_within(&self, a: &V3, b: &V3, limit: f64, bound: &Aabb) -> f64 {
+        let c = bound.center();
+        let r = 0.5 * (bound.max - bound.min).norm();
+        let lower = point_segment_distance(&c, a, b) - r;
+        if lower > limit {
+            return lower;
+        }
+        if let SolidKind::Leaf { base, rot, .. } = &self.kind {
+            let za = rot.column(2).dot(&(a - base));
+            let zb = rot.column(2).dot(&(b - base));
+            if za * zb > 0.0 && za.abs().min(zb.abs()) > limit {
+                return za.abs().min(zb.abs());
+            }
+        }
+        self.segment_distance(a, b)
     }
 
     /// Signed distance between this shape and the segment `a`–`b` (a capsule's core:

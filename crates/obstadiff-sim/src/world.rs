@@ -138,7 +138,9 @@ impl World {
                 if self.scene.primitives[id].role == Role::Target {
                     return;
                 }
-                let d = self.solids[id].segment_distance(a, b) - radius;
+                let d =
+                    self.solids[id].segment_distance_within(a, b, radius + reach, &self.boxes[id])
+                        - radius;
                 if d <= reach {
                     f(id, d);
                 }
