@@ -1,0 +1,39 @@
+//! The expert demonstrator that takes the human teacher's place (§4.1): the bottleneck
+//! pose ([`bottleneck`]), an obstacle-aware planner ([`planner`]), and demonstrations
+//! recorded by executing its commands through the environment ([`demo`]).
+
+pub mod bottleneck;
+pub mod demo;
+pub mod planner;
+
+pub use bottleneck::{Bottleneck, CAMERA_STANDOFF_M, bottleneck};
+pub use demo::{Demo, DemoInfo, DemoParams, alignment_demo, interaction_demo};
+pub use planner::{PlannedPath, PlannerParams, plan};
+
+/// Errors of the demonstrator.
+#[derive(Debug, thiserror::Error)]
+pub enum ExpertError {
+    #[error(transparent)]
+    Sim(#[from] crate::SimError),
+    #[error(transparent)]
+    Core(#[from] obstadiff_core::Error),
+    #[error("the simulator gave no segmentation map to record")]
+    NoSegmentation,
+    #[error("{0}: no free bottleneck pose on any approach axis")]
+    NoBottleneck(String),
+    #[error("{trial}: no valid demonstration in {attempts} attempts")]
+    GaveUp { trial: String, attempts: usize },
+}
+
+/// The training scene of replay entry `k` of `n` among `total` training scenes: spread
+/// evenly, wrapping round when the library is larger than the scene set.
+pub fn replay_scene_index(k: usize, n: usize, total: usize) -> usize {
+    if total == 0 {
+        return 0;
+    }
+    if n <= total {
+        k * total / n.max(1)
+    } else {
+        k % total
+    }
+}

@@ -1,0 +1,309 @@
+//! The expert's motion planner: RRT in end-effector space with whole-arm contact checks,
+//! random shortcutting and corner smoothing.
+//!
+//! The environment takes tool poses and solves IK from the *current* joints every step,
+//! so the joint path it executes is a function of the tool path alone. The planner
+//! therefore works on tool poses and finds each pose's joints the same way: by following
+//! the path in [`PlannerParams::check_step`] substeps, each IK solve seeded by the previous
+//! joints ([`follow`]). Every substep's arm must stay [`PlannerParams::margin`] away from
+//! every obstacle (the obstacles inflated by the margin), must not jump in joint space, and
+//! must keep off the joint limits. A tree edge is valid only as part of the path from the
+//! root, so the planner grows one tree from home (goal-biased RRT; a backward tree would
+//! need joints the forward path cannot promise).
+
+use obstadiff_core::Pose;
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+
+use crate::arm::{DOF, IkParams, Joints, Sawyer};
+use crate::contact;
+use crate::geometry::V3;
+use crate::world::World;
+
+/// Settings of the planner.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannerParams {
+    /// Clearance every robot part keeps from every obstacle along the path, metres.
+    pub margin: f64,
+    /// Longest tree edge, metres of [`pose_distance`].
+    pub step: f64,
+    /// Longest substep between two IK solves and contact checks, metres.
+    pub check_step: f64,
+    /// Metres per radian of rotation in [`pose_distance`].
+    pub rotation_weight: f64,
+    /// Largest joint change between two substeps, radians (a larger one is an IK branch
+    /// switch the environment would not follow smoothly).
+    pub max_joint_jump: f64,
+    /// Tree extensions before giving up.
+    pub max_iterations: usize,
+    /// Probability of steering towards the goal instead of a random sample.
+    pub goal_bias: f64,
+    /// Random shortcut attempts on the found path.
+    pub shortcut_attempts: usize,
+    /// Passes of corner smoothing (moving average of positions on the densified path).
+    pub smoothing_passes: usize,
+    /// Sampling box of tool positions, metres (min, max corners).
+    pub sample_min: [f64; 3],
+    pub sample_max: [f64; 3],
+}
+
+impl Default for PlannerParams {
+    fn default() -> Self {
+        PlannerParams {
+            margin: 0.012,
+            step: 0.06,
+            check_step: 0.005,
+            rotation_weight: 0.2,
+            max_joint_jump: 0.2,
+            max_iterations: 3000,
+            goal_bias: 0.2,
+            shortcut_attempts: 40,
+            smoothing_passes: 6,
+            sample_min: [0.25, -0.45, -0.10],
+            sample_max: [0.80, 0.45, 0.55],
+        }
+    }
+}
+
+/// Distance between tool poses: position distance plus weighted rotation angle.
+pub fn pose_distance(a: &Pose, b: &Pose, rotation_weight: f64) -> f64 {
+    a.distance(b) + rotation_weight * a.angle_to(b)
+}
+
+/// A collision-checked tool path with the joints the environment will reach on it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannedPath {
+    /// Dense tool poses (at most `check_step` apart), first = start, last = goal.
+    pub poses: Vec<Pose>,
+    /// Joints at each pose, found by following the path from the start joints.
+    pub joints: Vec<Joints>,
+    /// Smallest clearance of the arm along the path, metres.
+    pub min_clearance: f64,
+}
+
+/// Collision and IK checks along tool paths in one world.
+pub struct Checker<'a> {
+    pub world: &'a World,
+    pub arm: &'a Sawyer,
+    pub ik: IkParams,
+    pub params: &'a PlannerParams,
+}
+
+impl Checker<'_> {
+    /// Clearance of the arm at `q` (capped at twice the margin), `None` if below the margin.
+    fn clear(&self, q: &Joints) -> Option<f64> {
+        let reach = 2.0 * self.params.margin;
+        let c = contact::clearance(self.world, &self.arm.fk(q).capsules(), reach);
+        (c >= self.params.margin).then_some(c)
+    }
+
+    /// Follows the straight tool path `from → to` from joints `q`, pushing every substep's
+    /// pose and joints; `None` where a substep is unreachable, jumps, hits a limit or comes
+    /// closer than the margin to an obstacle.
+    pub fn follow(
+        &self,
+        q: &Joints,
+        from: &Pose,
+        to: &Pose,
+        out: &mut Vec<(Pose, Joints, f64)>,
+    ) -> Option<Joints> {
+        let p = self.params;
+        let n = (pose_distance(from, to, p.rotation_weight) / p.check_step)
+            .ceil()
+            .max(1.0) as usize;
+        let mut q = *q;
+        for k in 1..=n {
+            let pose = from.interpolate(to, k as f64 / n as f64);
+            let next = self.arm.ik(&pose, &q, &self.ik).ok()?;
+            let jump = (0..DOF).map(|i| (next[i] - q[i]).abs()).fold(0.0, f64::max);
+            if jump > p.max_joint_jump || self.arm.at_limit(&next) {
+                return None;
+            }
+            let c = self.clear(&next)?;
+            q = next;
+            out.push((pose, q, c));
+        }
+        Some(q)
+    }
+
+    /// Follows a whole waypoint path from `q0`; the dense path, or `None` if any part fails.
+    pub fn follow_path(&self, q0: &Joints, waypoints: &[Pose]) -> Option<PlannedPath> {
+        let first = waypoints.first()?;
+        // The start is where the arm is; only the motion from it must keep the margin.
+        let c0 = contact::clearance(
+            self.world,
+            &self.arm.fk(q0).capsules(),
+            2.0 * self.params.margin,
+        );
+        let mut dense = vec![(*first, *q0, c0)];
+        let mut q = *q0;
+        for w in waypoints.windows(2) {
+            q = self.follow(&q, &w[0], &w[1], &mut dense)?;
+        }
+        Some(PlannedPath {
+            min_clearance: dense.iter().map(|d| d.2).fold(f64::INFINITY, f64::min),
+            poses: dense.iter().map(|d| d.0).collect(),
+            joints: dense.iter().map(|d| d.1).collect(),
+        })
+    }
+}
+
+struct Node {
+    pose: Pose,
+    joints: Joints,
+    parent: usize,
+}
+
+/// Plans a tool path from the arm at `q0` (tool at `start`) to `goal`: RRT, then
+/// shortcutting, then smoothing; `None` if no path is found within the iteration budget.
+pub fn plan(
+    checker: &Checker<'_>,
+    q0: &Joints,
+    start: &Pose,
+    goal: &Pose,
+    rng: &mut ChaCha8Rng,
+) -> Option<PlannedPath> {
+    let waypoints = rrt(checker, q0, start, goal, rng)?;
+    let waypoints = shortcut(checker, q0, waypoints, rng);
+    let rough = checker.follow_path(q0, &waypoints)?;
+    // Smooth the corners; keep the smoothest variant that is still valid.
+    for passes in (1..=checker.params.smoothing_passes).rev().step_by(2) {
+        let smooth = smooth_positions(&rough.poses, passes);
+        if let Some(path) = checker.follow_path(q0, &smooth) {
+            return Some(path);
+        }
+    }
+    Some(rough)
+}
+
+fn rrt(
+    checker: &Checker<'_>,
+    q0: &Joints,
+    start: &Pose,
+    goal: &Pose,
+    rng: &mut ChaCha8Rng,
+) -> Option<Vec<Pose>> {
+    let p = checker.params;
+    let w = p.rotation_weight;
+    let mut nodes = vec![Node {
+        pose: *start,
+        joints: *q0,
+        parent: 0,
+    }];
+    let mut scratch = Vec::new();
+    for _ in 0..p.max_iterations {
+        let towards_goal = rng.random_range(0.0..1.0) < p.goal_bias;
+        let sample = if towards_goal {
+            *goal
+        } else {
+            random_pose(start, goal, p, rng)
+        };
+        let nearest = (0..nodes.len())
+            .min_by(|&a, &b| {
+                let da = pose_distance(&nodes[a].pose, &sample, w);
+                let db = pose_distance(&nodes[b].pose, &sample, w);
+                da.total_cmp(&db)
+            })
+            .unwrap_or(0);
+        let from = nodes[nearest].pose;
+        let d = pose_distance(&from, &sample, w);
+        let reaches = d <= p.step;
+        let to = if reaches {
+            sample
+        } else {
+            from.interpolate(&sample, p.step / d)
+        };
+        scratch.clear();
+        let Some(q) = checker.follow(&nodes[nearest].joints, &from, &to, &mut scratch) else {
+            continue;
+        };
+        nodes.push(Node {
+            pose: to,
+            joints: q,
+            parent: nearest,
+        });
+        let reached_goal = (towards_goal && reaches)
+            || (pose_distance(&to, goal, w) <= p.step && {
+                scratch.clear();
+                let ok = checker.follow(&q, &to, goal, &mut scratch).is_some();
+                if ok {
+                    nodes.push(Node {
+                        pose: *goal,
+                        joints: q,
+                        parent: nodes.len() - 1,
+                    });
+                }
+                ok
+            });
+        if reached_goal {
+            let mut path = Vec::new();
+            let mut i = nodes.len() - 1;
+            loop {
+                path.push(nodes[i].pose);
+                if i == 0 {
+                    break;
+                }
+                i = nodes[i].parent;
+            }
+            path.reverse();
+            return Some(path);
+        }
+    }
+    None
+}
+
+/// A random tool pose: position in the sampling box; rotation interpolated between the
+/// start's and the goal's by how near the position is to the goal (so the tool turns
+/// towards the fruit as it approaches), with a small random tilt.
+fn random_pose(start: &Pose, goal: &Pose, p: &PlannerParams, rng: &mut ChaCha8Rng) -> Pose {
+    let pos = V3::from_fn(|i, _| rng.random_range(p.sample_min[i]..p.sample_max[i]));
+    let span = (goal.position - start.position).norm().max(1e-6);
+    let progress = (1.0 - (pos - goal.position).norm() / span).clamp(0.0, 1.0);
+    let base = start.interpolate(goal, progress);
+    let tilt = V3::from_fn(|_, _| rng.random_range(-0.1..0.1));
+    Pose::new(
+        pos,
+        nalgebra::UnitQuaternion::from_scaled_axis(tilt) * base.rotation,
+    )
+}
+
+/// Random shortcuts: replace the waypoints between two random ones by a straight segment
+/// where the whole resulting path stays valid.
+fn shortcut(
+    checker: &Checker<'_>,
+    q0: &Joints,
+    mut path: Vec<Pose>,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Pose> {
+    for _ in 0..checker.params.shortcut_attempts {
+        if path.len() < 3 {
+            break;
+        }
+        let i = rng.random_range(0..path.len() - 2);
+        let j = rng.random_range(i + 2..path.len());
+        let mut candidate = path[..=i].to_vec();
+        candidate.extend_from_slice(&path[j..]);
+        if checker.follow_path(q0, &candidate).is_some() {
+            path = candidate;
+        }
+    }
+    path
+}
+
+/// Moving-average smoothing of the positions of a dense path (ends fixed).
+fn smooth_positions(poses: &[Pose], passes: usize) -> Vec<Pose> {
+    let mut out = poses.to_vec();
+    // Window of ±3 dense steps (≈ ±3 cm) per pass.
+    const HALF: usize = 3;
+    for _ in 0..passes {
+        let prev = out.clone();
+        let n = prev.len();
+        for (k, pose) in out.iter_mut().enumerate().take(n.saturating_sub(1)).skip(1) {
+            let lo = k.saturating_sub(HALF);
+            let hi = (k + HALF).min(n - 1);
+            let mean = (lo..=hi).map(|m| prev[m].position).sum::<V3>() / (hi - lo + 1) as f64;
+            pose.position = mean;
+        }
+    }
+    out
+}
