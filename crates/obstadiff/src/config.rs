@@ -40,6 +40,39 @@ pub struct Config {
     pub train: TrainConfig,
     #[serde(default)]
     pub eval: EvalConfig,
+    #[serde(default)]
+    pub collect: CollectConfig,
+}
+
+/// What `obstadiff collect` records (§4.1: 3 configurations × 30 poses, 26 replays).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CollectConfig {
+    /// Obstacle configurations (at most the simulator's 3).
+    pub n_configs: usize,
+    /// Target poses per configuration (at most 30).
+    pub poses_per_config: usize,
+    /// Interaction trajectories of the replay library.
+    pub n_replay: usize,
+    /// Seed of the demonstrator (paths, speed profiles, tremor, perturbations).
+    pub seed: u64,
+    /// Record at 640×480 instead of the preset's `sim` image size.
+    pub full_resolution: bool,
+    /// Planning + execution attempts per demonstration before the collection fails.
+    pub max_attempts: usize,
+}
+
+impl Default for CollectConfig {
+    fn default() -> Self {
+        Self {
+            n_configs: 3,
+            poses_per_config: 30,
+            n_replay: 26,
+            seed: 0,
+            full_resolution: false,
+            max_attempts: 6,
+        }
+    }
 }
 
 /// The closed loop at evaluation.
@@ -104,6 +137,16 @@ impl Config {
         self.detector.validate()?;
         self.policy.validate()?;
         self.train.validate()?;
+        let c = &self.collect;
+        ensure!(
+            (1..=obstadiff_sim::trials::TRAIN_CONFIGS).contains(&c.n_configs)
+                && (1..=obstadiff_sim::trials::TRAIN_POSES_PER_CONFIG)
+                    .contains(&c.poses_per_config)
+                && c.max_attempts >= 1,
+            "collect.n_configs must be 1..={}, collect.poses_per_config 1..={}, collect.max_attempts ≥ 1",
+            obstadiff_sim::trials::TRAIN_CONFIGS,
+            obstadiff_sim::trials::TRAIN_POSES_PER_CONFIG
+        );
         ensure!(
             (self.policy.obs_height, self.policy.obs_width)
                 == (self.tob.height as usize, self.tob.width as usize),

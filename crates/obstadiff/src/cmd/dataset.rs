@@ -1,8 +1,15 @@
-//! `obstadiff dataset info DIR`: counts, layout and per-key statistics of a dataset.
+//! `obstadiff dataset info DIR`: counts, layout and per-key statistics of a dataset;
+//! `obstadiff dataset render DIR --episode N --out FILE`: one demonstration as pictures.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, ensure};
+use image::{Rgb, RgbImage};
+use nalgebra::Vector3;
+use obstadiff_core::{TobParams, build_tob};
+use obstadiff_sim::{Scene, SceneSpec, SimConfig, World};
+
+use crate::viz::tob_panel;
 use obstadiff_core::dataset::{Dataset, DimStats, Key, KeyStats, Stats};
 use serde_json::json;
 
@@ -22,11 +29,36 @@ pub enum DatasetCommand {
         #[arg(long)]
         json: bool,
     },
+    /// One demonstration as a picture: top and side views of its end-effector path among
+    /// the obstacles, above the TOB panel of evenly spaced frames (time runs down).
+    Render {
+        /// Dataset folder.
+        dir: PathBuf,
+        /// Episode index (alignment demonstrations, or replay entries with --replay).
+        #[arg(long)]
+        episode: usize,
+        /// Render a replay-library trajectory instead of an alignment demonstration.
+        #[arg(long)]
+        replay: bool,
+        /// Frames in the TOB strip.
+        #[arg(long, default_value_t = 6)]
+        frames: usize,
+        /// PNG file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 pub fn run(args: &DatasetArgs) -> Result<()> {
     match &args.command {
         DatasetCommand::Info { dir, json } => info(dir, *json),
+        DatasetCommand::Render {
+            dir,
+            episode,
+            replay,
+            frames,
+            out,
+        } => render(dir, *episode, *replay, *frames, out),
     }
 }
 
@@ -174,6 +206,97 @@ fn describe(key: Key, stats: &KeyStats) -> String {
             format!("{}; rows with NaN {nan_rows}", dims_text(names, dims, 4))
         }
     }
+}
+
+fn render(dir: &Path, episode: usize, replay: bool, n_frames: usize, out: &Path) -> Result<()> {
+    let ds = Dataset::open(dir)?;
+    let (n, scenes) = if replay {
+        (ds.n_replay_entries(), &ds.manifest().replay_scenes)
+    } else {
+        (ds.n_episodes(), &ds.manifest().scenes)
+    };
+    ensure!(
+        episode < n,
+        "{}: episode {episode} does not exist ({n} {})",
+        dir.display(),
+        if replay { "replay entries" } else { "episodes" }
+    );
+    let frames = if replay {
+        ds.read_replay_episodes(episode..episode + 1)?
+    } else {
+        ds.read_episodes(episode..episode + 1)?
+    };
+    ensure!(
+        !frames.is_empty(),
+        "{}: episode {episode} is empty",
+        dir.display()
+    );
+    let spec: SceneSpec =
+        serde_json::from_value(scenes[episode]["spec"].clone()).with_context(|| {
+            format!(
+                "{}: manifest scene {episode} has no scene spec",
+                dir.display()
+            )
+        })?;
+    let world = World::new(Scene::build(&spec));
+    let path: Vec<Vector3<f64>> = (0..frames.len())
+        .map(|i| frames.ee_pose(i).map(|p| p.position))
+        .collect::<obstadiff_core::Result<_>>()?;
+    let sim = SimConfig::default();
+    let margin = Vector3::new(0.05, 0.05, 0.05);
+    let views = crate::scene_view::trajectory_views(
+        &world,
+        Vector3::from(sim.workspace_min) - margin,
+        Vector3::from(sim.workspace_max) + margin,
+        &path,
+        &vec![false; path.len()],
+    );
+    // TOB panels of evenly spaced frames, first and last included.
+    let k = n_frames.clamp(1, frames.len());
+    let params = TobParams {
+        width: frames.width,
+        height: frames.height,
+        ..TobParams::default()
+    };
+    let mut panels = Vec::new();
+    for j in 0..k {
+        let i = if k == 1 {
+            0
+        } else {
+            j * (frames.len() - 1) / (k - 1)
+        };
+        let seg = frames.seg_map(i)?;
+        let tob = build_tob(&seg, &frames.depth_image(i)?, &params)?;
+        panels.push(tob_panel(
+            &frames.rgb_image(i)?,
+            &seg,
+            &tob,
+            frames.target_bbox(i)?.as_ref(),
+        ));
+    }
+    let gap = 6;
+    let strip_w = panels.iter().map(|p| p.width()).max().unwrap_or(0);
+    let strip_h: u32 = panels.iter().map(|p| p.height() + gap).sum();
+    let mut img = RgbImage::from_pixel(
+        views.width().max(strip_w),
+        views.height() + gap + strip_h,
+        Rgb([255, 255, 255]),
+    );
+    image::imageops::replace(&mut img, &views, 0, 0);
+    let mut y = views.height() + gap;
+    for p in &panels {
+        image::imageops::replace(&mut img, p, 0, i64::from(y));
+        y += p.height() + gap;
+    }
+    img.save(out)
+        .with_context(|| format!("{}: cannot write the picture", out.display()))?;
+    println!(
+        "{}: {} ({} steps, {k} frames shown)",
+        out.display(),
+        scenes[episode]["description"].as_str().unwrap_or("?"),
+        frames.len()
+    );
+    Ok(())
 }
 
 #[cfg(test)]
