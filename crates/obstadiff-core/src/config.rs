@@ -57,16 +57,26 @@ fn parse_value(raw: &str) -> Value {
         .unwrap_or_else(|| Value::String(raw.to_string()))
 }
 
-/// Parses a TOML document, applies the overrides and deserialises it.
+/// Parses a TOML document and applies the overrides.
 /// `origin` names the document in error messages (a file path or a preset name).
-pub fn resolve<T: DeserializeOwned>(text: &str, origin: &str, overrides: &[String]) -> Result<T> {
+pub fn resolve_table(text: &str, origin: &str, overrides: &[String]) -> Result<Table> {
     let mut doc: Table = text
         .parse()
         .map_err(|e| Error::Config(format!("{origin}: {e}")))?;
     for o in overrides {
         apply_override(&mut doc, o)?;
     }
+    Ok(doc)
+}
+
+/// Deserialises a resolved document into the caller's typed config.
+pub fn deserialize<T: DeserializeOwned>(doc: Table, origin: &str) -> Result<T> {
     T::deserialize(doc).map_err(|e| Error::Config(format!("{origin} (after overrides): {e}")))
+}
+
+/// Parses a TOML document, applies the overrides and deserialises it.
+pub fn resolve<T: DeserializeOwned>(text: &str, origin: &str, overrides: &[String]) -> Result<T> {
+    deserialize(resolve_table(text, origin, overrides)?, origin)
 }
 
 /// Writes a file so that readers see either the old or the new content, never a part:

@@ -126,7 +126,9 @@ impl Config {
                 path.to_string(),
             ),
         };
-        let cfg: Config = obstadiff_core::config::resolve(&text, &origin, overrides)?;
+        let mut doc = obstadiff_core::config::resolve_table(&text, &origin, overrides)?;
+        derive_policy_input_size(&mut doc);
+        let cfg: Config = obstadiff_core::config::deserialize(doc, &origin)?;
         cfg.validate().with_context(|| origin.clone())?;
         Ok(cfg)
     }
@@ -178,6 +180,32 @@ impl Config {
     }
 }
 
+/// The policy reads the TOB tensor, so `policy.obs_height/obs_width` default to
+/// `tob.height/width`; set explicitly, they must agree (checked in `validate`).
+fn derive_policy_input_size(doc: &mut toml::Table) {
+    let tob = doc
+        .get("tob")
+        .and_then(|t| t.as_table())
+        .cloned()
+        .unwrap_or_default();
+    let tob_default = TobParams::default();
+    let height = tob
+        .get("height")
+        .cloned()
+        .unwrap_or(toml::Value::Integer(i64::from(tob_default.height)));
+    let width = tob
+        .get("width")
+        .cloned()
+        .unwrap_or(toml::Value::Integer(i64::from(tob_default.width)));
+    let policy = doc
+        .entry("policy")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    if let Some(p) = policy.as_table_mut() {
+        p.entry("obs_height").or_insert(height);
+        p.entry("obs_width").or_insert(width);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -189,7 +217,10 @@ mod tests {
         let p = Config::load("paper", &["tob.width=160".into()]).unwrap();
         assert_eq!((p.tob.height, p.tob.width), (240, 160));
         assert_eq!(p.switch, SwitchParams::default());
+        assert_eq!((p.policy.obs_height, p.policy.obs_width), (240, 160));
         assert!(Config::load("quick", &["tob.widht=3".into()]).is_err());
+        let e = Config::load("quick", &["policy.obs_width=64".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("tob.height/width"), "{e:#}");
         assert!(Config::load("/nonexistent.toml", &[]).is_err());
         let e = Config::load("quick", &["sim.image_width=320".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("switch.image_width"), "{e:#}");
