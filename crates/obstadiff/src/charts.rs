@@ -1,5 +1,4 @@
-//! Charts as PNG: line charts (training curves, the Fig. 5 analogue) and the TSR/OCR bar
-//! chart. Text uses DejaVu Sans, built into the binary (`assets/`, Bitstream Vera
+//! Charts as PNG: the TSR/OCR bar chart. Text uses DejaVu Sans, built into the binary (`assets/`, Bitstream Vera
 //! licence), so every machine draws the same labelled pictures.
 
 use std::path::Path;
@@ -48,73 +47,6 @@ fn draw_png(
     }
     let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| anyhow!("chart buffer size"))?;
     save_png(&img, path)
-}
-
-/// A named series of `(x, y)` points.
-pub struct Series {
-    pub name: String,
-    pub points: Vec<(f64, f64)>,
-}
-
-/// Line chart with a log-scale y axis (losses), one colour per series.
-pub fn line_chart(
-    path: &Path,
-    title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[Series],
-) -> Result<()> {
-    let finite = |v: f64| v.is_finite() && v > 0.0;
-    let xs = series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
-    let ys: Vec<f64> = series
-        .iter()
-        .flat_map(|s| s.points.iter().map(|p| p.1))
-        .filter(|&v| finite(v))
-        .collect();
-    let x_max = xs.fold(1.0f64, f64::max);
-    let (y_lo, y_hi) = if ys.is_empty() {
-        (1e-3, 1.0)
-    } else {
-        (
-            ys.iter().copied().fold(f64::INFINITY, f64::min) * 0.8,
-            ys.iter().copied().fold(0.0, f64::max) * 1.25,
-        )
-    };
-    draw_png(path, (900, 540), |root| {
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 24))
-            .margin(16)
-            .x_label_area_size(44)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0f64..x_max, (y_lo..y_hi).log_scale())
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .configure_mesh()
-            .x_desc(x_label)
-            .y_desc(y_label)
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(|e| anyhow!("{e}"))?;
-        for (i, s) in series.iter().enumerate() {
-            let color = PALETTE[i % PALETTE.len()];
-            let pts: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| finite(p.1)).collect();
-            chart
-                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
-                .map_err(|e| anyhow!("{e}"))?
-                .label(s.name.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2))
-                });
-        }
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| anyhow!("{e}"))?;
-        Ok(())
-    })
 }
 
 /// Grouped bars of TSR (left) and OCR (right) per setting and pooled, one colour per method.
@@ -202,25 +134,8 @@ mod tests {
     use obstadiff_core::metrics::{TrialOutcome, summarize};
 
     #[test]
-    fn charts_render_with_text() {
+    fn rate_bars_draw_one_colour_per_method() {
         let dir = std::env::temp_dir().join(format!("obstadiff-charts-{}", std::process::id()));
-        let series = vec![
-            Series {
-                name: "train".into(),
-                points: (1..20).map(|i| (i as f64, 1.0 / i as f64)).collect(),
-            },
-            Series {
-                name: "validation".into(),
-                points: vec![(1.0, 0.9), (10.0, 0.2), (19.0, f64::NAN)],
-            },
-        ];
-        let p = dir.join("loss.png");
-        line_chart(&p, "loss", "epoch", "MSE", &series).unwrap();
-        let img = image::open(&p).unwrap().to_rgb8();
-        assert_eq!(img.dimensions(), (900, 540));
-        // Text and lines leave dark pixels on the white page.
-        assert!(img.pixels().filter(|p| p.0.iter().all(|&c| c < 60)).count() > 200);
-
         let t = |setting: &str, success| TrialOutcome {
             setting: setting.into(),
             trial: 0,

@@ -101,11 +101,12 @@ where
             let name = file_stem(id);
             let log_path = logs.join(format!("{name}.json"));
             let picture_path = paths.join(format!("{name}.png"));
-            if let Some(outcome) = saved(&log_path, &job.fingerprint) {
-                if let Ok(img) = image::open(&picture_path) {
-                    bar.inc(1);
-                    return Ok((outcome, img.to_rgb8()));
-                }
+            if let (Some(outcome), Ok(img)) = (
+                saved(&log_path, &job.fingerprint),
+                image::open(&picture_path),
+            ) {
+                bar.inc(1);
+                return Ok((outcome, img.to_rgb8()));
             }
             let (outcome, log, world) = run_trial(cfg, &runtime, id, &make_policy)
                 .with_context(|| format!("trial {id}"))?;

@@ -44,7 +44,7 @@ pub fn trials_csv(trials: &[TrialOutcome]) -> String {
     s
 }
 
-/// Writes `trials.csv`, `summary.json` and a one-method `table.md` into `dir`.
+/// Writes `trials.csv`, `summary.json` and the one-method `table.md` / `table.csv` into `dir`.
 pub fn write_eval(dir: &Path, summary: &Summary, trials: &[TrialOutcome]) -> Result<()> {
     write_text(&dir.join("trials.csv"), &trials_csv(trials))?;
     write_text(
@@ -55,14 +55,11 @@ pub fn write_eval(dir: &Path, summary: &Summary, trials: &[TrialOutcome]) -> Res
         &dir.join("table.md"),
         &table_md(std::slice::from_ref(summary)),
     )?;
+    write_text(
+        &dir.join("table.csv"),
+        &table_csv(std::slice::from_ref(summary)),
+    )?;
     Ok(())
-}
-
-/// Reads a `summary.json` written by [`write_eval`].
-pub fn read_summary(path: &Path) -> Result<Summary> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not a summary.json", path.display()))
 }
 
 /// Which way is better for a column.
@@ -257,12 +254,14 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("obstadiff-report-{}", std::process::id()));
         let s = &summaries()[0];
         write_eval(&dir, s, &[trial("tpg", 0, true, false)]).unwrap();
-        assert_eq!(&read_summary(&dir.join("summary.json")).unwrap(), s);
+        let text = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+        assert_eq!(&serde_json::from_str::<Summary>(&text).unwrap(), s);
         assert!(
             std::fs::read_to_string(dir.join("table.md"))
                 .unwrap()
                 .contains("obstadiff")
         );
-        assert!(read_summary(&dir.join("trials.csv")).is_err());
+        let csv = std::fs::read_to_string(dir.join("table.csv")).unwrap();
+        assert!(csv.lines().nth(1).unwrap().starts_with("obstadiff,"));
     }
 }

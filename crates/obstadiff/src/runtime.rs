@@ -217,14 +217,15 @@ impl<'a> Runtime<'a> {
             history.push(perceived.frame);
 
             let mut switched_to = None;
-            if stage == Stage::Align && p.switching {
-                if let Some(i) = switch.step(g.as_ref()) {
-                    queue = self.library.replay(i, &obs.ee_pose, p.replay_mode)?.into();
-                    stage = Stage::Replay;
-                    switched_to = Some(i);
-                    log.switch_step = Some(step);
-                    log.replay_entry = Some(i);
-                }
+            if stage == Stage::Align
+                && p.switching
+                && let Some(i) = switch.step(g.as_ref())
+            {
+                queue = self.library.replay(i, &obs.ee_pose, p.replay_mode)?.into();
+                stage = Stage::Replay;
+                switched_to = Some(i);
+                log.switch_step = Some(step);
+                log.replay_entry = Some(i);
             }
             let mut inference_ms = None;
             if stage == Stage::Align && queue.is_empty() {
