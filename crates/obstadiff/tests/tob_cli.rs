@@ -155,3 +155,60 @@ fn unbuilt_subcommands_exit_with_status_2() {
     assert_eq!(res.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&res.stderr).contains("not built yet"));
 }
+
+#[test]
+fn tob_command_on_the_bundled_example_frame() {
+    let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/frame");
+    let out = tempdir("example");
+    let res = run_tob(&example, &out, &[]);
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let (header, data) = read_npy_f32(&out.join("tob.npy"));
+    assert!(header.contains("'shape': (4, 240, 320)"), "{header}");
+    let n = 240 * 320;
+    let target_pixels = data[2 * n..3 * n].iter().filter(|&&v| v == 1.0).count();
+    let obstacle_pixels = data[n..2 * n].iter().filter(|&&v| v == 1.0).count();
+    assert!(
+        target_pixels > 0 && obstacle_pixels > n / 20,
+        "{target_pixels} {obstacle_pixels}"
+    );
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("target_state.json")).unwrap())
+            .unwrap();
+    let d = state["target_state"]["d"].as_f64().unwrap();
+    // Within the D455's range: the depth PNG holds millimetres, not swapped bytes.
+    assert!((260.0..=6000.0).contains(&d), "{d}");
+}
+
+#[test]
+fn sim_render_output_is_a_tob_input() {
+    let out = tempdir("render");
+    let res = obstadiff()
+        .args([
+            "sim", "render", "--trial", "olg:4", "--width", "96", "--height", "72", "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let depth = image::open(out.join("depth.png")).unwrap().into_luma16();
+    assert!(depth.iter().all(|&d| d == 0 || (260..=6000).contains(&d)));
+    let res = run_tob(
+        &out,
+        &out.join("tob"),
+        &["--set", "tob.height=36", "--set", "tob.width=48"],
+    );
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    assert!(out.join("tob/tob.npy").exists());
+}

@@ -1,17 +1,19 @@
 //! `obstadiff sim`: list the trial scenes of a setting, render a trial from the home pose.
 
-use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
-use image::{ImageEncoder, Rgb, RgbImage};
+use anyhow::Result;
+use image::{Rgb, RgbImage};
 use obstadiff_core::config::write_atomic;
-use obstadiff_core::env::{Setting, TrialId};
+use obstadiff_core::detection::{DetectionEntry, DetectionsFile};
+use obstadiff_core::env::{Detector, Observation, Setting, TrialId};
 use obstadiff_core::{TobParams, build_tob};
 use obstadiff_sim::camera::{DepthSensor, Intrinsics};
+use obstadiff_sim::detector::{DetectorConfig, SimDetector};
 use obstadiff_sim::scene::{ObjectKind, Scene, TARGET_REGION};
 use obstadiff_sim::{Sawyer, SimConfig, World, render, trial, trials};
 
+use crate::cmd::tob::save_png;
 use crate::viz;
 
 #[derive(Debug, clap::Args)]
@@ -90,75 +92,65 @@ fn render_trial(id: TrialId, out: &Path, width: u32, height: u32, seed: u64) -> 
 
     let tob = build_tob(&frame.seg, &frame.depth, &TobParams::default())?;
     let panel = viz::tob_panel(&frame.rgb, &frame.seg, &tob, frame.target_box.as_ref());
+    save_png(&frame.rgb, &out.join("rgb.png"))?;
+    save_png(&frame.depth, &out.join("depth.png"))?;
     save_png(
-        &out.join("rgb.png"),
-        frame.rgb.as_raw(),
-        width,
-        height,
-        image::ExtendedColorType::Rgb8,
-    )?;
-    let depth_bytes: Vec<u8> = frame
-        .depth
-        .as_raw()
-        .iter()
-        .flat_map(|d| d.to_be_bytes())
-        .collect();
-    save_png(
-        &out.join("depth.png"),
-        &depth_bytes,
-        width,
-        height,
-        image::ExtendedColorType::L16,
-    )?;
-    let dc = viz::depth_color(&frame.depth, 2000.0);
-    save_png(
+        &viz::depth_color(&frame.depth, 2000.0),
         &out.join("depth_color.png"),
-        dc.as_raw(),
-        width,
-        height,
-        image::ExtendedColorType::Rgb8,
     )?;
-    save_png(
-        &out.join("seg.png"),
-        frame.seg.as_raw(),
-        width,
-        height,
-        image::ExtendedColorType::L8,
-    )?;
-    save_rgb(&out.join("tob.png"), &panel)?;
-    save_rgb(&out.join("layout.png"), &layout_image(&scene, &arm))?;
+    save_png(&frame.seg, &out.join("seg.png"))?;
+    save_png(&panel, &out.join("tob.png"))?;
+    save_png(&layout_image(&scene, &arm), &out.join("layout.png"))?;
     write_atomic(&out.join("scene.json"), scene.to_json()?.as_bytes())?;
+    write_detections(out, &frame.rgb, &frame.depth, &frame.seg)?;
     println!(
-        "{id}: wrote rgb, depth, depth_color, seg, tob, layout (.png) and scene.json to {} ({})",
+        "{id}: wrote rgb, depth, depth_color, seg, tob, layout (.png), scene.json and the ground-truth det.json to {} ({})",
         out.display(),
         t.description()
     );
     Ok(())
 }
 
-fn save_png(
-    path: &Path,
-    bytes: &[u8],
-    w: u32,
-    h: u32,
-    color: image::ExtendedColorType,
+/// Ground-truth detections in `obstadiff tob`'s format: `det.json` with the target box and
+/// one obstacle region whose mask is `obstacles.png`, so every render is a `tob` input.
+fn write_detections(
+    out: &Path,
+    rgb: &RgbImage,
+    depth: &obstadiff_core::DepthImage,
+    seg: &obstadiff_core::IndexMap,
 ) -> Result<()> {
-    let mut buf = Cursor::new(Vec::new());
-    image::codecs::png::PngEncoder::new(&mut buf)
-        .write_image(bytes, w, h, color)
-        .with_context(|| format!("encoding {}", path.display()))?;
-    write_atomic(path, &buf.into_inner())?;
+    let obs = Observation {
+        rgb: rgb.clone(),
+        depth: depth.clone(),
+        seg: Some(seg.clone()),
+        target_box: None,
+        ee_pose: obstadiff_core::Pose::IDENTITY,
+        time: 0.0,
+    };
+    let dets = SimDetector::new(DetectorConfig::perfect(), false, 0)?.detect(&obs)?;
+    let mut file = DetectionsFile {
+        target: dets.target.map(|t| DetectionEntry {
+            bbox: t.bbox,
+            mask: None,
+            score: None,
+        }),
+        obstacles: Vec::new(),
+    };
+    if let Some(o) = dets.obstacles.first()
+        && let Some(mask) = &o.mask
+    {
+        save_png(mask, &out.join("obstacles.png"))?;
+        file.obstacles.push(DetectionEntry {
+            bbox: o.bbox,
+            mask: Some("obstacles.png".into()),
+            score: None,
+        });
+    }
+    write_atomic(
+        &out.join("det.json"),
+        serde_json::to_string_pretty(&file)?.as_bytes(),
+    )?;
     Ok(())
-}
-
-fn save_rgb(path: &Path, img: &RgbImage) -> Result<()> {
-    save_png(
-        path,
-        img.as_raw(),
-        img.width(),
-        img.height(),
-        image::ExtendedColorType::Rgb8,
-    )
 }
 
 /// Top view: bench, plant footprints by kind, the target region, the fruit and the arm at
