@@ -1,0 +1,106 @@
+//! collect → train → eval through the command line, on a tiny configuration: the loop the
+//! quickstart runs, small enough for CI.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn obstadiff(args: &[&str], paths: &[(&str, &Path)]) -> std::process::Output {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_obstadiff"));
+    cmd.args(args);
+    for (flag, p) in paths {
+        cmd.arg(flag).arg(p);
+    }
+    cmd.output().unwrap()
+}
+
+fn ok(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// 1 configuration × 3 poses rendered at 32×24, TOB 24×32, no replay library.
+const TINY: [&str; 16] = [
+    "--set",
+    "sim.image_width=32",
+    "--set",
+    "sim.image_height=24",
+    "--set",
+    "switch.image_width=32.0",
+    "--set",
+    "switch.image_height=24.0",
+    "--set",
+    "tob.height=24",
+    "--set",
+    "tob.width=32",
+    "--set",
+    "collect.n_configs=1",
+    "--set",
+    "collect.poses_per_config=3",
+];
+
+#[test]
+fn collect_train_and_evaluate_three_trials() {
+    let root: PathBuf =
+        std::env::temp_dir().join(format!("obstadiff-pipeline-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let (data, run, eval) = (root.join("data"), root.join("run"), root.join("eval"));
+
+    let mut args = vec!["collect", "--quiet", "--set", "collect.n_replay=0"];
+    args.extend(TINY);
+    ok(&obstadiff(&args, &[("--out", &data)]));
+
+    let mut args = vec![
+        "train",
+        "--set",
+        "train.epochs=1",
+        "--set",
+        "train.batch_size=8",
+        "--set",
+        "collect.n_replay=0",
+    ];
+    args.extend(TINY);
+    ok(&obstadiff(&args, &[("--data", &data), ("--out", &run)]));
+    assert!(run.join("checkpoints/best.safetensors").exists());
+    assert!(run.join("config.toml").exists());
+
+    let args = ["eval", "--limit", "1", "--set", "sim.episode_timeout_s=1.5"];
+    let out = obstadiff(&args, &[("--run", &run), ("--out", &eval)]);
+    ok(&out);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("| obstadiff |"));
+    let csv = std::fs::read_to_string(eval.join("trials.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 3, "{csv}");
+    assert!(
+        rows[0].starts_with("tpg,0,")
+            && rows[1].starts_with("olg,0,")
+            && rows[2].starts_with("tag,0,")
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(eval.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["pooled"]["n"], 3);
+    for f in [
+        "table.md",
+        "table.csv",
+        "rates.png",
+        "sheet_tpg.png",
+        "paths/olg_00.png",
+    ] {
+        assert!(eval.join(f).exists(), "{f}");
+    }
+
+    // A checkpoint that does not match the run's config is refused with the key named.
+    let out = obstadiff(
+        &["eval", "--limit", "1", "--set", "policy.down_dims=[8,16]"],
+        &[("--run", &run)],
+    );
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("down_dims"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
