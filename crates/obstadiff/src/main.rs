@@ -8,6 +8,7 @@ mod charts;
 mod cmd;
 mod collect;
 mod config;
+mod controllers;
 mod eval;
 mod npy;
 mod report;

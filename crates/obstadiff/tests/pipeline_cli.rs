@@ -92,6 +92,23 @@ fn collect_train_and_evaluate_three_trials() {
         assert!(eval.join(f).exists(), "{f}");
     }
 
+    // The straight-line reference row runs through the same loop.
+    let straight = root.join("straight");
+    let args = [
+        "eval",
+        "--controller",
+        "straight",
+        "--settings",
+        "tpg",
+        "--limit",
+        "1",
+        "--set",
+        "sim.episode_timeout_s=1.5",
+    ];
+    let out = obstadiff(&args, &[("--run", &run), ("--out", &straight)]);
+    ok(&out);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("| straight |"));
+
     // A checkpoint that does not match the run's config is refused with the key named.
     let out = obstadiff(
         &["eval", "--limit", "1", "--set", "policy.down_dims=[8,16]"],

@@ -7,10 +7,16 @@ use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Setting, TrialId};
 use obstadiff_core::metrics::Summary;
 use obstadiff_policy::DiffusionPolicy;
+use obstadiff_sim::expert::bottleneck;
+use obstadiff_sim::{Sawyer, World};
 
 use crate::config::Config;
+use crate::controllers::Straight;
 use crate::eval::{EvalJob, evaluate, trial_ids};
 use crate::run_dir::RunDir;
+
+/// Speed of the straight-line controller: 1.5 cm per 10 Hz step (0.15 m/s).
+const STRAIGHT_STEP_M: f64 = 0.015;
 
 /// What drives the alignment stage.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -19,6 +25,8 @@ pub enum Controller {
     Policy,
     /// The trained policy alone, without switching (ablation of the decomposition).
     NoSwitch,
+    /// A straight line from home to the bottleneck pose (shows that the obstacles matter).
+    Straight,
 }
 
 impl Controller {
@@ -26,6 +34,7 @@ impl Controller {
         match self {
             Controller::Policy => "policy",
             Controller::NoSwitch => "no-switch",
+            Controller::Straight => "straight",
         }
     }
 }
@@ -78,24 +87,49 @@ pub fn eval_run(
     let dataset = Dataset::open(&info.data)?;
     let library = dataset.replay_library()?;
     let checkpoint = run.best_checkpoint();
-    // Fails early, with the reason, before any trial starts.
-    DiffusionPolicy::load(&checkpoint, Some(&cfg.policy))?;
     let method = match controller {
         Controller::Policy => info.method.name().to_string(),
-        c => format!("{} ({})", info.method.name(), c.name()),
+        Controller::NoSwitch => format!("{} (no-switch)", info.method.name()),
+        Controller::Straight => "straight".to_string(),
     };
-    let job = EvalJob {
+    let job = |fingerprint| EvalJob {
         config: &cfg,
-        method,
+        method: method.clone(),
         library: &library,
-        trials,
+        trials: trials.clone(),
         out: out.to_path_buf(),
-        fingerprint: fingerprint(&cfg, controller, &checkpoint)?,
+        fingerprint,
     };
-    let policy_cfg = cfg.policy.clone();
-    let (summary, _) = evaluate(&job, |_| {
-        Ok(DiffusionPolicy::load(&checkpoint, Some(&policy_cfg))?)
-    })?;
+    let summary = match controller {
+        Controller::Straight => {
+            let fp = format!(
+                "straight|{}",
+                toml::to_string(&cfg).context("serialising the config")?
+            );
+            let horizon = cfg.policy.horizon;
+            evaluate(&job(fp), |trial| {
+                let world = World::new(trial.scene());
+                let b = bottleneck(&world, &Sawyer::new())
+                    .with_context(|| format!("{}: no bottleneck pose", trial.id))?;
+                Ok(Straight {
+                    goal: b.pose,
+                    step_m: STRAIGHT_STEP_M,
+                    horizon,
+                })
+            })?
+            .0
+        }
+        Controller::Policy | Controller::NoSwitch => {
+            // Fails early, with the reason, before any trial starts.
+            DiffusionPolicy::load(&checkpoint, Some(&cfg.policy))?;
+            let fp = fingerprint(&cfg, controller, &checkpoint)?;
+            let policy_cfg = cfg.policy.clone();
+            evaluate(&job(fp), |_| {
+                Ok(DiffusionPolicy::load(&checkpoint, Some(&policy_cfg))?)
+            })?
+            .0
+        }
+    };
     Ok(summary)
 }
 
