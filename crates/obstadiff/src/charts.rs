@@ -1,4 +1,4 @@
-//! Charts as PNG: the TSR/OCR bar chart. Text uses DejaVu Sans, built into the binary (`assets/`, Bitstream Vera
+//! Charts as PNG: the TSR/OCR bar chart and loss curves. Text uses DejaVu Sans, built into the binary (`assets/`, Bitstream Vera
 //! licence), so every machine draws the same labelled pictures.
 
 use std::path::Path;
@@ -128,6 +128,65 @@ pub fn rate_bars(path: &Path, summaries: &[Summary]) -> Result<()> {
     })
 }
 
+/// One line of a [`line_chart`].
+pub struct Curve {
+    pub label: String,
+    /// (x, y) points; y must be positive (the y axis is logarithmic).
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Curves against a shared x axis on a logarithmic y axis (loss per epoch), one colour
+/// per curve in the order given. Points with a non-positive or non-finite y are skipped.
+pub fn line_chart(path: &Path, title: &str, x_label: &str, curves: &[Curve]) -> Result<()> {
+    let valid = |&(x, y): &(f64, f64)| x.is_finite() && y.is_finite() && y > 0.0;
+    let pts = || {
+        curves
+            .iter()
+            .flat_map(|c| c.points.iter().copied().filter(valid))
+    };
+    let x_max = pts().map(|p| p.0).fold(1.0f64, f64::max);
+    let x_min = pts().map(|p| p.0).fold(x_max, f64::min).min(x_max - 1e-9);
+    let y_max = pts().map(|p| p.1).fold(f64::MIN_POSITIVE, f64::max) * 1.5;
+    let y_min = pts().map(|p| p.1).fold(y_max, f64::min) / 1.5;
+    draw_png(path, (900, 540), |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 22))
+            .margin(16)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x_min..x_max, (y_min..y_max).log_scale())
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc("loss (log)")
+            .y_label_formatter(&|y| format!("{y:.3e}"))
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        for (i, c) in curves.iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            let points: Vec<(f64, f64)> = c.points.iter().copied().filter(valid).collect();
+            chart
+                .draw_series(LineSeries::new(points, color.stroke_width(2)))
+                .map_err(|e| anyhow!("{e}"))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 16, y)], color.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 14))
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        Ok(())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -159,5 +218,22 @@ mod tests {
         let blue = img.pixels().filter(|p| p.0 == [31, 119, 180]).count();
         let orange = img.pixels().filter(|p| p.0 == [255, 127, 14]).count();
         assert!(blue > 1000 && orange > 1000, "{blue} {orange}");
+    }
+
+    #[test]
+    fn line_chart_draws_each_curve() {
+        let dir = std::env::temp_dir().join(format!("obstadiff-lines-{}", std::process::id()));
+        let p = dir.join("loss.png");
+        let curve = |label: &str, k: f64| Curve {
+            label: label.into(),
+            points: (1..=20).map(|e| (e as f64, k / e as f64)).collect(),
+        };
+        let mut with_gap = curve("validation", 0.5);
+        with_gap.points.push((21.0, f64::NAN));
+        line_chart(&p, "loss", "epoch", &[curve("train", 1.0), with_gap]).unwrap();
+        let img = image::open(&p).unwrap().to_rgb8();
+        let blue = img.pixels().filter(|p| p.0 == [31, 119, 180]).count();
+        let orange = img.pixels().filter(|p| p.0 == [255, 127, 14]).count();
+        assert!(blue > 300 && orange > 300, "{blue} {orange}");
     }
 }

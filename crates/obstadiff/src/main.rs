@@ -29,13 +29,6 @@ struct Cli {
     command: Command,
 }
 
-/// Arguments of a subcommand that is not built yet.
-#[derive(Debug, clap::Args)]
-struct Pending {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
-    args: Vec<String>,
-}
-
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Collect demonstrations on the quick preset, train ObstaDiff, evaluate, print the table.
@@ -49,29 +42,13 @@ enum Command {
     /// Evaluate a trained run on the TPG/OLG/TAG trial sets.
     Eval(cmd::eval::EvalArgs),
     /// Train and evaluate all six methods: the Table 1 analogue.
-    Reproduce(Pending),
+    Reproduce(cmd::reproduce::ReproduceArgs),
     /// Simulator: list trial scenes, render a trial.
     Sim(cmd::sim::SimArgs),
     /// Build the TOB observation of one RGB-D frame from its detections.
     Tob(cmd::tob::TobArgs),
     /// Measure policy speed on this machine.
     Bench(cmd::bench::BenchArgs),
-}
-
-impl Command {
-    fn name(&self) -> &'static str {
-        match self {
-            Command::Quickstart(_) => "quickstart",
-            Command::Collect(_) => "collect",
-            Command::Dataset(_) => "dataset",
-            Command::Train(_) => "train",
-            Command::Eval(_) => "eval",
-            Command::Reproduce(_) => "reproduce",
-            Command::Sim(_) => "sim",
-            Command::Tob(_) => "tob",
-            Command::Bench(_) => "bench",
-        }
-    }
 }
 
 fn main() -> ExitCode {
@@ -85,10 +62,7 @@ fn main() -> ExitCode {
         Command::Dataset(args) => cmd::dataset::run(args),
         Command::Sim(args) => cmd::sim::run(args),
         Command::Bench(args) => cmd::bench::run(args),
-        other => {
-            eprintln!("obstadiff {}: not built yet", other.name());
-            return ExitCode::from(2);
-        }
+        Command::Reproduce(args) => cmd::reproduce::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -9,6 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use obstadiff_policy::train::EpochLog;
 use serde::{Deserialize, Serialize};
 
 use crate::cmd::tob::write_text;
@@ -68,6 +69,45 @@ impl RunDir {
     /// The lowest-validation-loss checkpoint (EMA weights).
     pub fn best_checkpoint(&self) -> PathBuf {
         self.checkpoints().join("best.safetensors")
+    }
+
+    /// The per-epoch losses in `checkpoints/train_log.csv`, by the columns of its header.
+    pub fn train_log(&self) -> Result<Vec<EpochLog>> {
+        let path = self.checkpoints().join("train_log.csv");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+        let col = |name: &str| {
+            header
+                .iter()
+                .position(|h| *h == name)
+                .with_context(|| format!("{}: no column {name}", path.display()))
+        };
+        let (epoch, step, train) = (col("epoch")?, col("step")?, col("train_loss")?);
+        let (val, lr, rate) = (col("val_loss")?, col("lr")?, col("samples_per_s")?);
+        lines
+            .enumerate()
+            .map(|(i, line)| {
+                let cells: Vec<&str> = line.split(',').collect();
+                let bad = || format!("{}: line {}: {line:?}", path.display(), i + 2);
+                let num = |c: usize| -> Result<f64> {
+                    cells.get(c).and_then(|v| v.parse().ok()).with_context(bad)
+                };
+                Ok(EpochLog {
+                    epoch: num(epoch)? as usize,
+                    step: num(step)? as usize,
+                    train_loss: num(train)?,
+                    val_loss: cells
+                        .get(val)
+                        .filter(|v| !v.is_empty())
+                        .map(|v| v.parse().with_context(bad))
+                        .transpose()?,
+                    lr: num(lr)?,
+                    samples_per_s: num(rate)?,
+                })
+            })
+            .collect()
     }
 
     pub fn info(&self) -> Result<RunInfo> {

@@ -147,16 +147,6 @@ fn bad_input_gives_one_line_naming_the_file() {
 }
 
 #[test]
-fn unbuilt_subcommands_exit_with_status_2() {
-    let res = obstadiff()
-        .args(["reproduce", "--preset", "quick"])
-        .output()
-        .unwrap();
-    assert_eq!(res.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&res.stderr).contains("not built yet"));
-}
-
-#[test]
 fn tob_command_on_the_bundled_example_frame() {
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/frame");
     let out = tempdir("example");

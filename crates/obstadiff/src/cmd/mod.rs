@@ -5,6 +5,7 @@ pub mod collect;
 pub mod dataset;
 pub mod eval;
 pub mod quickstart;
+pub mod reproduce;
 pub mod sim;
 pub mod tob;
 pub mod train;

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use obstadiff_core::dataset::Dataset;
 
+use crate::charts::{Curve, line_chart};
 use crate::config::Config;
 use crate::run_dir::{Method, RunDir, RunInfo};
 use crate::training_data::training_set;
@@ -89,6 +90,34 @@ pub fn train_run(
         report.best_loss,
         report.best_checkpoint.display()
     );
-    println!("curves: {}", run.checkpoints().join("loss.png").display());
+    let chart = loss_chart(run, method)?;
+    println!("curves: {}", chart.display());
     Ok(())
+}
+
+/// `checkpoints/loss.png`: training and validation loss per epoch, from `train_log.csv`.
+fn loss_chart(run: &RunDir, method: Method) -> Result<PathBuf> {
+    let log = run.train_log()?;
+    let path = run.checkpoints().join("loss.png");
+    let train = log.iter().map(|e| (e.epoch as f64, e.train_loss)).collect();
+    let val = log
+        .iter()
+        .filter_map(|e| Some((e.epoch as f64, e.val_loss?)))
+        .collect();
+    line_chart(
+        &path,
+        &format!("{} training", method.name()),
+        "epoch",
+        &[
+            Curve {
+                label: "train".into(),
+                points: train,
+            },
+            Curve {
+                label: "validation (EMA)".into(),
+                points: val,
+            },
+        ],
+    )?;
+    Ok(path)
 }
