@@ -92,6 +92,18 @@ impl ReplayLibrary {
         &self.entries
     }
 
+    /// The library for a camera image of another size: every `g0`'s pixel position scaled
+    /// by `(sx, sy)`, depth unchanged (a library recorded at 640×480 used at 128×96 needs
+    /// `sx = sy = 0.2`).
+    pub fn rescaled(&self, sx: f64, sy: f64) -> Self {
+        let mut out = self.clone();
+        for e in &mut out.entries {
+            e.g0.u *= sx;
+            e.g0.v *= sy;
+        }
+        out
+    }
+
     pub fn len(&self) -> usize {
         self.entries.len()
     }
@@ -277,6 +289,15 @@ mod tests {
                 })
                 .collect(),
         )
+    }
+
+    #[test]
+    fn rescaled_library_moves_g0_pixels_only() {
+        let lib = lib(&[g(320.0, 240.0, 350.0)]);
+        let small = lib.rescaled(0.2, 0.2);
+        let e = &small.entries()[0];
+        assert_eq!((e.g0.u, e.g0.v, e.g0.d), (64.0, 48.0, 350.0));
+        assert_eq!(e.actions, lib.entries()[0].actions);
     }
 
     #[test]

@@ -85,7 +85,12 @@ pub fn eval_run(
         cfg.eval.switching = false;
     }
     let dataset = Dataset::open(&info.data)?;
-    let library = dataset.replay_library()?;
+    // g0 is in pixels of the recorded frames; the switching rule sees the camera's.
+    let recorded = dataset.manifest().resolution;
+    let library = dataset.replay_library()?.rescaled(
+        f64::from(cfg.sim.image_width) / f64::from(recorded.width),
+        f64::from(cfg.sim.image_height) / f64::from(recorded.height),
+    );
     let checkpoint = run.best_checkpoint();
     let method = match controller {
         Controller::Policy => info.method.name().to_string(),
