@@ -17,11 +17,17 @@
 //!   DDIM η = 0, `set_alpha_to_one`, leading timesteps; DDPM "fixed_small";
 //! - training: AdamW (1e-4, betas 0.95/0.999, eps 1e-8, wd 1e-6), cosine lr with 500
 //!   warm-up steps, EMA power 0.75 / inv_gamma 1 / max 0.9999, validation on the 10 %
-//!   held-out episodes (seed 42) with the EMA weights.
+//!   held-out episodes (seed 42) with the EMA weights;
+//! - baselines (§4.1): [`resnet`] is DP's real-image ResNet-18 (torchvision layout,
+//!   GroupNorm with `C/16` groups, no pretrained weights, global average pool → 512-D,
+//!   random 90 % crop in training, centre crop at evaluation) with the
+//!   [`resnet::ObsEncoder`] seam for the U-Net; [`act`] is ACT as LeRobot implements it
+//!   (post-norm, 4/4/1 layers, latent 32, `L1 + 10·KL`, AdamW 1e-5, no temporal ensembling).
 //!
 //! GPU backends (`cuda`, `wgpu` features) only add burn's devices; training and inference
 //! here run on `Device::flex()`.
 
+pub mod act;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
@@ -32,6 +38,7 @@ pub mod model;
 pub mod normalizer;
 pub mod plot;
 pub mod policy;
+pub mod resnet;
 pub mod scheduler;
 pub mod speed;
 pub mod train;

@@ -1,0 +1,408 @@
+//! ACT's training loop, with the behaviour of [`crate::train::train`]: held-out validation
+//! episodes (same split), `best` (lowest validation loss) and `last` checkpoints, early
+//! stopping with patience, resume after a kill, `train_log.csv` and `loss.png`.
+//!
+//! Differences that ACT itself prescribes: a constant learning rate, no EMA (the saved
+//! weights are the trained ones), the CVAE's reparameterisation noise drawn from the
+//! epoch's ChaCha8 generator. Dropout masks come from the device generator seeded with
+//! `config.seed` at the start; a resumed run continues with a fresh device generator, so it
+//! is not bit-identical to an uninterrupted one.
+//!
+//! Files in `out_dir`: `best.safetensors`, `last.safetensors`, `resume.bin`,
+//! `train_log.csv`, `loss.png`, `config.toml`, `normalizer.json`; each written atomically,
+//! `best` before `resume.bin` before `last`.
+
+use std::path::Path;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use indicatif::{ProgressBar, ProgressStyle};
+use obstadiff_core::config::write_atomic;
+use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use super::checkpoint::{ActMeta, act_config_mismatch, save_act_checkpoint};
+use super::config::{ActConfig, ActTrainConfig};
+use super::data::{ActBatch, ActNormalizer, Demonstrations, make_batch};
+use super::model::ActModel;
+use crate::config::POSE_DIM;
+use crate::plot::plot_losses;
+use crate::train::{EpochLog, TrainReport};
+use crate::{Error, Result};
+
+const RESUME_MAGIC: &[u8; 16] = b"OBSTADIFF-ACTRES";
+
+/// Counters saved in `resume.bin`, followed by the model and optimiser records.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct ResumeState {
+    config: ActConfig,
+    train: ActTrainConfig,
+    normalizer: ActNormalizer,
+    step: usize,
+    best_loss: f64,
+    epochs_since_best: usize,
+    log: Vec<EpochLog>,
+    blob_sizes: [usize; 2],
+}
+
+/// `config.toml` of a run directory.
+#[derive(Serialize)]
+struct ConfigFile<'a> {
+    act: &'a ActConfig,
+    act_train: &'a ActTrainConfig,
+}
+
+/// Tensors of a batch on `device`; `noise` is the reparameterisation noise, if any.
+fn tensors(
+    batch: &ActBatch,
+    config: &ActConfig,
+    channels: usize,
+    device: &Device,
+) -> (Tensor<4>, Tensor<2>, Tensor<3>) {
+    let b = batch.size;
+    let images = Tensor::<4>::from_data(
+        TensorData::new(
+            batch.images.clone(),
+            [b, channels, config.obs_height, config.obs_width],
+        ),
+        device,
+    );
+    let states =
+        Tensor::<2>::from_data(TensorData::new(batch.states.clone(), [b, POSE_DIM]), device);
+    let actions = Tensor::<3>::from_data(
+        TensorData::new(batch.actions.clone(), [b, config.chunk_size, POSE_DIM]),
+        device,
+    );
+    (images, states, actions)
+}
+
+fn scalar(t: Tensor<1>) -> Result<f64> {
+    let v: Vec<f32> = t
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| Error::Data(format!("reading the loss: {e:?}")))?;
+    Ok(v.first().copied().map_or(f64::NAN, f64::from))
+}
+
+/// Mean validation loss over every window of `sampler`: the L1 error of what the policy
+/// deploys (dropout off, `z = 0`).
+fn evaluate<D: Demonstrations + ?Sized>(
+    model: &ActModel,
+    data: &D,
+    normalizer: &ActNormalizer,
+    sampler: &SequenceSampler,
+    config: &ActConfig,
+    batch_size: usize,
+    device: &Device,
+) -> Result<f64> {
+    let idx: Vec<usize> = (0..sampler.len()).collect();
+    let (mut sum, mut n) = (0.0, 0usize);
+    for chunk in idx.chunks(batch_size) {
+        let batch = make_batch(data, normalizer, sampler, chunk);
+        let (images, states, actions) = tensors(&batch, config, data.image_shape()[0], device);
+        sum += scalar(model.deployed_l1(images, states, actions))? * batch.size as f64;
+        n += batch.size;
+    }
+    Ok(sum / n.max(1) as f64)
+}
+
+fn write_log(path: &Path, log: &[EpochLog]) -> Result<()> {
+    let mut s = String::from("epoch,step,train_loss,val_loss,lr,samples_per_s\n");
+    for r in log {
+        let val = r.val_loss.map_or(String::new(), |v| format!("{v:.6e}"));
+        s.push_str(&format!(
+            "{},{},{:.6e},{},{:.6e},{:.2}\n",
+            r.epoch, r.step, r.train_loss, val, r.lr, r.samples_per_s
+        ));
+    }
+    write_atomic(path, s.as_bytes())?;
+    Ok(())
+}
+
+fn record_bytes(model: ActModel) -> Result<Vec<u8>> {
+    Ok(model
+        .into_record()
+        .into_bytes()
+        .map_err(|e| Error::Data(format!("serialising weights: {e:?}")))?
+        .to_vec())
+}
+
+/// The stored training config must agree with the current one except for when to stop.
+fn train_mismatch(stored: &ActTrainConfig, now: &ActTrainConfig) -> Option<String> {
+    let strip = |c: &ActTrainConfig| ActTrainConfig {
+        epochs: 0,
+        patience: 0,
+        progress: false,
+        ..c.clone()
+    };
+    (strip(stored) != strip(now))
+        .then(|| format!("act train config differs: resume.bin has {stored:?}, config is {now:?}"))
+}
+
+/// Splits `resume.bin` into its state and the model and optimiser blobs.
+fn read_resume(path: &Path) -> Result<(ResumeState, Vec<u8>, Vec<u8>)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bad = |m: &str| Error::checkpoint(path, m);
+    if bytes.get(..16) != Some(&RESUME_MAGIC[..]) {
+        return Err(bad("not an ACT resume file"));
+    }
+    let n = bytes
+        .get(16..24)
+        .and_then(|b| b.try_into().ok())
+        .map(|b| u64::from_le_bytes(b) as usize)
+        .ok_or_else(|| bad("truncated"))?;
+    let header = bytes
+        .get(24..24 + n)
+        .ok_or_else(|| bad("truncated header"))?;
+    let state: ResumeState = serde_json::from_slice(header).map_err(|e| bad(&e.to_string()))?;
+    let [a, b] = state.blob_sizes;
+    let start = 24 + n;
+    let model = bytes
+        .get(start..start + a)
+        .ok_or_else(|| bad("truncated"))?;
+    let optim = bytes
+        .get(start + a..start + a + b)
+        .ok_or_else(|| bad("truncated"))?;
+    Ok((state.clone(), model.to_vec(), optim.to_vec()))
+}
+
+/// Trains ACT on `data` and writes checkpoints, the log and the loss plot to `out_dir`.
+/// With `resume`, continues from `out_dir/resume.bin` when it exists.
+pub fn train_act<D: Demonstrations + ?Sized>(
+    data: &D,
+    config: &ActConfig,
+    train: &ActTrainConfig,
+    out_dir: &Path,
+    resume: bool,
+) -> Result<TrainReport> {
+    config.validate()?;
+    train.validate()?;
+    let [c, h, w] = data.image_shape();
+    if [c, h, w]
+        != [
+            config.image_input.channels(),
+            config.obs_height,
+            config.obs_width,
+        ]
+    {
+        return Err(Error::Data(format!(
+            "training images are {c}×{h}×{w}, act expects {}×{}×{}",
+            config.image_input.channels(),
+            config.obs_height,
+            config.obs_width
+        )));
+    }
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+    let (train_eps, val_eps) = split_episodes(data.n_episodes(), train.val_ratio, train.split_seed);
+    let spec = SequenceSpec::diffusion_policy(config.chunk_size, 1, config.n_action_steps);
+    let train_sampler = SequenceSampler::new(data.episode_ends(), &train_eps, spec)?;
+    let val_sampler = SequenceSampler::new(data.episode_ends(), &val_eps, spec)?;
+    if train_sampler.is_empty() {
+        return Err(Error::Data(
+            "no training window (episodes too short?)".into(),
+        ));
+    }
+    let plain = Device::flex();
+    let ad = plain.clone().autodiff();
+    let mut model = ActModel::new(config, &ad)?;
+    let mut optim = AdamWConfig::new()
+        .with_beta_1(train.beta1 as f32)
+        .with_beta_2(train.beta2 as f32)
+        .with_epsilon(train.adam_eps as f32)
+        .with_weight_decay(train.weight_decay as f32)
+        .init();
+    let mut normalizer = ActNormalizer::fit(data, &train_eps)?;
+    let (mut step, mut best_loss, mut epochs_since_best) = (0usize, f64::INFINITY, 0usize);
+    let mut log: Vec<EpochLog> = Vec::new();
+    let mut resumed_after = None;
+
+    let resume_path = out_dir.join("resume.bin");
+    if resume && resume_path.exists() {
+        let (state, model_blob, optim_blob) = read_resume(&resume_path)?;
+        let mismatch = act_config_mismatch(&state.config, config)
+            .or_else(|| train_mismatch(&state.train, train));
+        if let Some(mismatch) = mismatch {
+            return Err(Error::ConfigMismatch {
+                path: resume_path,
+                mismatch,
+            });
+        }
+        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(model_blob))
+            .map_err(|e| Error::checkpoint(&resume_path, format!("{e:?}")))?;
+        model = model
+            .try_load_record(record)
+            .map_err(|e| Error::checkpoint(&resume_path, format!("{e:?}")))?;
+        optim = optim
+            .from_bytes(Bytes::from_bytes_vec(optim_blob))
+            .map_err(|e| Error::checkpoint(&resume_path, format!("optimiser state: {e:?}")))?;
+        normalizer = state.normalizer;
+        step = state.step;
+        best_loss = state.best_loss;
+        epochs_since_best = state.epochs_since_best;
+        resumed_after = state.log.last().map(|r| r.epoch);
+        log = state.log;
+    }
+    let file = ConfigFile {
+        act: config,
+        act_train: train,
+    };
+    write_atomic(
+        &out_dir.join("config.toml"),
+        toml::to_string(&file)
+            .map_err(|e| Error::Config(e.to_string()))?
+            .as_bytes(),
+    )?;
+    write_atomic(
+        &out_dir.join("normalizer.json"),
+        serde_json::to_string_pretty(&normalizer)
+            .map_err(|e| Error::Data(e.to_string()))?
+            .as_bytes(),
+    )?;
+
+    let meta = ActMeta {
+        config: config.clone(),
+        train: Some(train.clone()),
+        normalizer: normalizer.clone(),
+    };
+    let steps_per_epoch = train_sampler.len().div_ceil(train.batch_size);
+    let best_path = out_dir.join("best.safetensors");
+    let last_path = out_dir.join("last.safetensors");
+    let first_epoch = log.last().map_or(1, |r| r.epoch + 1);
+    let mut stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
+    for epoch in first_epoch..=train.epochs {
+        if stopped_early {
+            break;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            train.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64,
+        );
+        let mut order: Vec<usize> = (0..train_sampler.len()).collect();
+        order.shuffle(&mut rng);
+        let bar = if train.progress {
+            ProgressBar::new(steps_per_epoch as u64)
+        } else {
+            ProgressBar::hidden()
+        };
+        bar.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_prefix(format!("act epoch {epoch}/{}", train.epochs));
+        let started = Instant::now();
+        let (mut loss_sum, mut seen) = (0.0, 0usize);
+        for chunk in order.chunks(train.batch_size) {
+            let batch = make_batch(data, &normalizer, &train_sampler, chunk);
+            let (images, states, actions) = tensors(&batch, config, c, &ad);
+            let noise: Vec<f32> = (0..batch.size * config.latent_dim)
+                .map(|_| StandardNormal.sample(&mut rng))
+                .collect();
+            let noise = Tensor::<2>::from_data(
+                TensorData::new(noise, [batch.size, config.latent_dim]),
+                &ad,
+            );
+            let loss = model.loss(images, states, actions, Some(noise), config.kl_weight);
+            let grads = GradientsParams::from_grads(loss.total.backward(), &model);
+            model = optim.step(train.lr, model, grads);
+            step += 1;
+            loss_sum += scalar(loss.total.inner())? * batch.size as f64;
+            seen += batch.size;
+            let rate = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
+            bar.set_message(format!(
+                "loss {:.4} lr {:.2e} {rate:.1} samples/s",
+                loss_sum / seen as f64,
+                train.lr
+            ));
+            bar.inc(1);
+        }
+        let samples_per_s = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
+        bar.finish_and_clear();
+        let train_loss = loss_sum / seen.max(1) as f64;
+        if !train_loss.is_finite() {
+            return Err(Error::Data(format!(
+                "act training loss became {train_loss} at epoch {epoch}"
+            )));
+        }
+        let eval_model = model.valid();
+        let val_loss = if val_sampler.is_empty() {
+            None
+        } else {
+            Some(evaluate(
+                &eval_model,
+                data,
+                &normalizer,
+                &val_sampler,
+                config,
+                train.batch_size,
+                &plain,
+            )?)
+        };
+        let score = val_loss.unwrap_or(train_loss);
+        if score < best_loss {
+            best_loss = score;
+            epochs_since_best = 0;
+            save_act_checkpoint(&best_path, &eval_model, &meta)?;
+        } else {
+            epochs_since_best += 1;
+        }
+        log.push(EpochLog {
+            epoch,
+            step,
+            train_loss,
+            val_loss,
+            lr: train.lr,
+            samples_per_s,
+        });
+        if train.progress {
+            let val = val_loss.map_or(String::new(), |v| format!(", val {v:.4}"));
+            eprintln!(
+                "act epoch {epoch}/{}: train {train_loss:.4}{val}, {samples_per_s:.1} samples/s",
+                train.epochs
+            );
+        }
+        let blobs = [
+            record_bytes(model.clone())?,
+            optim
+                .into_bytes()
+                .map_err(|e| Error::Data(format!("serialising optimiser state: {e:?}")))?
+                .to_vec(),
+        ];
+        let state = ResumeState {
+            config: config.clone(),
+            train: train.clone(),
+            normalizer: normalizer.clone(),
+            step,
+            best_loss,
+            epochs_since_best,
+            log: log.clone(),
+            blob_sizes: blobs.each_ref().map(|b| b.len()),
+        };
+        let header = serde_json::to_vec(&state).map_err(|e| Error::Data(e.to_string()))?;
+        let mut file = Vec::with_capacity(24 + header.len() + blobs[0].len() + blobs[1].len());
+        file.extend_from_slice(RESUME_MAGIC);
+        file.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        file.extend_from_slice(&header);
+        blobs.iter().for_each(|b| file.extend_from_slice(b));
+        write_atomic(&resume_path, &file)?;
+        save_act_checkpoint(&last_path, &eval_model, &meta)?;
+        write_log(&out_dir.join("train_log.csv"), &log)?;
+        let train_curve: Vec<f64> = log.iter().map(|r| r.train_loss).collect();
+        let val_curve: Vec<Option<f64>> = log.iter().map(|r| r.val_loss).collect();
+        plot_losses(&out_dir.join("loss.png"), &train_curve, &val_curve)?;
+        stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
+    }
+    Ok(TrainReport {
+        log,
+        best_loss,
+        stopped_early,
+        resumed_after,
+        best_checkpoint: best_path,
+        last_checkpoint: last_path,
+    })
+}

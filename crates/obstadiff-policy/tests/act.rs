@@ -1,0 +1,300 @@
+//! ACT: shapes in training and inference, KL, parameter count, checkpoint round trip,
+//! resume, and overfitting two demonstrations.
+
+use std::path::Path;
+
+use burn::module::{Module, ModuleMapper, Param};
+use burn::tensor::{Device, Tensor, TensorData};
+use obstadiff_core::frame::{DepthImage, RgbImage};
+use obstadiff_core::policy::{ObsHistory, Policy, PolicyFrame};
+use obstadiff_core::pose::Pose;
+use obstadiff_core::tob::Tob;
+use obstadiff_policy::act::checkpoint::{ActMeta, act_checkpoint_bytes, act_model_from_bytes};
+use obstadiff_policy::act::data::{ActNormalizer, MeanStd};
+use obstadiff_policy::act::model::kl_divergence;
+use obstadiff_policy::act::{ActConfig, ActModel, ActPolicy, ActTrainConfig, train_act};
+use obstadiff_policy::resnet::ImageInput;
+use obstadiff_policy::{Error, TrainingSet};
+
+const H: usize = 32;
+const W: usize = 32;
+const LEN: usize = 40;
+
+fn tiny(h: usize, w: usize) -> ActConfig {
+    ActConfig {
+        image_input: ImageInput::Tob,
+        obs_height: h,
+        obs_width: w,
+        resnet_base_width: 16,
+        dim_model: 32,
+        n_heads: 4,
+        dim_feedforward: 64,
+        n_vae_encoder_layers: 2,
+        n_encoder_layers: 2,
+        n_decoder_layers: 1,
+        latent_dim: 8,
+        ..ActConfig::default()
+    }
+}
+
+#[test]
+fn forward_shapes_in_training_and_inference() {
+    let device = Device::flex();
+    let config = tiny(64, 96); // 2×3 feature-map tokens
+    let model = ActModel::new(&config, &device).unwrap();
+    let images = Tensor::<4>::ones([3, 4, 64, 96], &device);
+    let state = Tensor::<2>::zeros([3, 7], &device);
+    let actions = Tensor::<3>::zeros([3, 16, 7], &device);
+    let noise = Tensor::<2>::ones([3, 8], &device);
+    let train = model.forward(images.clone(), state.clone(), Some(actions), Some(noise));
+    assert_eq!(train.actions.dims(), [3, 16, 7]);
+    let (mu, logvar) = train.posterior.unwrap();
+    assert_eq!(mu.dims(), [3, 8]);
+    assert_eq!(logvar.dims(), [3, 8]);
+    let infer = model.forward(images, state, None, None);
+    assert_eq!(infer.actions.dims(), [3, 16, 7]);
+    assert!(infer.posterior.is_none());
+}
+
+#[test]
+fn kl_is_zero_at_the_prior_and_grows_with_the_mean() {
+    let device = Device::flex();
+    let zeros = Tensor::<2>::zeros([4, 32], &device);
+    let kl: Vec<f32> = kl_divergence(zeros.clone(), zeros.clone())
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    assert_eq!(kl, vec![0.0]);
+    // KL(N(1, 1) ‖ N(0, 1)) = 1/2 per dimension.
+    let kl: Vec<f32> = kl_divergence(zeros.clone().add_scalar(1.0), zeros)
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    assert!((kl[0] - 16.0).abs() < 1e-4, "{kl:?}");
+}
+
+/// Transformer layers: MHA 4(d²+d), FFN 2·d·ff + ff + d, LayerNorm 2d; 4 + 4 encoder layers
+/// (CVAE and observation), 1 decoder layer (2 MHA, 3 norms); the projections, embeddings
+/// and ResNet-18 (11 176 512 with 3 channels) — LeRobot's ACT has ≈ 51.6 M.
+#[test]
+fn full_size_act_parameter_count() {
+    let device = Device::flex();
+    let (d, ff, l, chunk) = (512usize, 3200usize, 32usize, 16usize);
+    let mha = 4 * (d * d + d);
+    let ffn = 2 * d * ff + ff + d;
+    let enc = mha + ffn + 4 * d;
+    let dec = 2 * mha + ffn + 6 * d;
+    let rest = d
+        + 2 * (7 * d + d)
+        + (d * 2 * l + 2 * l)
+        + (512 * d + d)
+        + (l * d + d)
+        + (7 * d + d)
+        + 2 * d
+        + 2 * d
+        + chunk * d
+        + (7 * d + 7);
+    let expected = 8 * enc + dec + rest + 11_176_512;
+    assert_eq!(expected, 51_565_831);
+    let model = ActModel::new(&ActConfig::default(), &device).unwrap();
+    assert_eq!(model.num_params(), expected);
+}
+
+struct Shift;
+impl ModuleMapper for Shift {
+    fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        p.map(|t| t.add_scalar(0.01))
+    }
+}
+
+fn unit_normalizer() -> ActNormalizer {
+    let m = MeanStd {
+        mean: vec![0.0; 7],
+        std: vec![1.0; 7],
+    };
+    ActNormalizer {
+        action: m.clone(),
+        ee_pose: m,
+    }
+}
+
+#[test]
+fn saved_weights_are_the_loaded_weights() {
+    let device = Device::flex();
+    let config = tiny(H, W);
+    let model = ActModel::new(&config, &device).unwrap().map(&mut Shift);
+    let meta = ActMeta {
+        config: config.clone(),
+        train: Some(ActTrainConfig::default()),
+        normalizer: unit_normalizer(),
+    };
+    let bytes = act_checkpoint_bytes(&model, &meta).unwrap();
+    let (loaded, meta2) =
+        act_model_from_bytes(Path::new("x"), bytes.clone(), Some(&config), &device).unwrap();
+    assert_eq!(meta2, meta);
+    let out = |m: &ActModel| -> Vec<f32> {
+        let images = Tensor::<4>::from_data(
+            TensorData::new(
+                (0..4 * H * W)
+                    .map(|i| (i % 7) as f32 / 7.0)
+                    .collect::<Vec<f32>>(),
+                [1, 4, H, W],
+            ),
+            &device,
+        );
+        let state = Tensor::<2>::ones([1, 7], &device);
+        m.forward(images, state, None, None)
+            .actions
+            .into_data()
+            .try_to_vec()
+            .unwrap()
+    };
+    assert_eq!(out(&model), out(&loaded));
+    assert_ne!(out(&ActModel::new(&config, &device).unwrap()), out(&loaded));
+    let other = ActConfig {
+        dim_feedforward: 128,
+        ..config
+    };
+    let err = act_model_from_bytes(Path::new("x"), bytes, Some(&other), &device).unwrap_err();
+    assert!(matches!(err, Error::ConfigMismatch { .. }));
+    assert!(err.to_string().contains("dim_feedforward"), "{err}");
+}
+
+/// Episode 0: target on the left, the arm moves +x; episode 1: target on the right, −x.
+fn demo_tob(episode: usize) -> Vec<f32> {
+    let mut t = vec![0.0f32; 4 * H * W];
+    for y in 0..H {
+        for x in 0..W {
+            let target = if episode == 0 { x < 8 } else { x >= W - 8 } && (12..20).contains(&y);
+            t[y * W + x] = if target { 0.0 } else { 1.0 };
+            t[2 * H * W + y * W + x] = if target { 1.0 } else { 0.0 };
+            t[3 * H * W + y * W + x] = 0.5;
+        }
+    }
+    t
+}
+
+fn demo_action(episode: usize, i: usize) -> [f32; 7] {
+    let s = i.min(LEN - 1) as f32 / (LEN - 1) as f32;
+    let sign = if episode == 0 { 1.0 } else { -1.0 };
+    [sign * s, 0.5 * episode as f32, 0.2, 0.0, 0.0, 0.0, 1.0]
+}
+
+fn demos() -> TrainingSet {
+    let (mut tobs, mut poses, mut actions) = (Vec::new(), Vec::new(), Vec::new());
+    for ep in 0..2 {
+        for i in 0..LEN {
+            tobs.extend(demo_tob(ep));
+            poses.push(demo_action(ep, i.saturating_sub(1)));
+            actions.push(demo_action(ep, i));
+        }
+    }
+    TrainingSet::new(H, W, tobs, poses, actions, vec![LEN as u64, 2 * LEN as u64]).unwrap()
+}
+
+fn history(episode: usize) -> ObsHistory {
+    let mut h = ObsHistory::new(1).unwrap();
+    h.push(PolicyFrame {
+        rgb: RgbImage::new(1, 1),
+        depth: DepthImage::new(1, 1),
+        tob: Tob {
+            height: H as u32,
+            width: W as u32,
+            data: demo_tob(episode),
+        },
+        ee_pose: Pose::from_vec7_f32(&demo_action(episode, 0)).unwrap(),
+    });
+    h
+}
+
+fn quick_train(epochs: usize) -> ActTrainConfig {
+    ActTrainConfig {
+        epochs,
+        batch_size: 4,
+        lr: 1e-3,
+        val_ratio: 0.0,
+        progress: false,
+        ..ActTrainConfig::default()
+    }
+}
+
+const RUN_FILES: [&str; 7] = [
+    "best.safetensors",
+    "last.safetensors",
+    "resume.bin",
+    "train_log.csv",
+    "loss.png",
+    "config.toml",
+    "normalizer.json",
+];
+
+/// The tiny ACT (dropout off, lr 1e-3 instead of the full model's 1e-5, batch 4) learns both
+/// demonstrations in 100 epochs (1600 steps): the loss falls at least 10× and the chunk
+/// predicted from each episode's first frame (best checkpoint, `z = 0`) is within 0.1 (5 %
+/// of the x range) of the demonstrated positions.
+/// About 2.5 minutes on 2 cores: `cargo test --release -p obstadiff-policy --test act -- --ignored`.
+#[test]
+#[ignore = "slow (1600 optimiser steps)"]
+fn tiny_act_overfits_two_demonstrations() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ActConfig {
+        dropout: 0.0,
+        ..tiny(H, W)
+    };
+    let report = train_act(&demos(), &config, &quick_train(100), dir.path(), false).unwrap();
+    let losses: Vec<f64> = report.log.iter().map(|r| r.train_loss).collect();
+    eprintln!("{losses:?}");
+    let first = losses[0];
+    assert!(
+        report.best_loss * 10.0 <= first,
+        "loss fell only from {first} to {}",
+        report.best_loss
+    );
+    let mut policy = ActPolicy::load(&report.best_checkpoint, Some(&config)).unwrap();
+    assert_eq!(policy.n_obs_steps(), 1);
+    for ep in 0..2 {
+        let chunk = policy.predict(&history(ep)).unwrap();
+        assert_eq!(chunk.poses.len(), 16);
+        let mut worst = 0.0f64;
+        for (i, p) in chunk.poses.iter().enumerate() {
+            let a = demo_action(ep, i);
+            let got = p.to_vec7_f32();
+            for k in 0..3 {
+                worst = worst.max(f64::from((got[k] - a[k]).abs()));
+            }
+            let q = p.rotation.quaternion();
+            assert!((q.norm() - 1.0).abs() < 1e-9);
+        }
+        eprintln!("episode {ep}: worst position error {worst:.4}");
+        assert!(worst < 0.1, "episode {ep}: worst position error {worst}");
+    }
+}
+
+/// Five epochs: the loss falls at least 5×, every run file is written, a resumed run
+/// continues the log, a changed config is named.
+#[test]
+fn training_falls_writes_its_files_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny(H, W);
+    let data = demos();
+    let first = train_act(&data, &config, &quick_train(5), dir.path(), false).unwrap();
+    assert_eq!(first.log.len(), 5);
+    let (l0, l4) = (first.log[0].train_loss, first.log[4].train_loss);
+    assert!(l4 * 5.0 <= l0, "loss fell only from {l0} to {l4}");
+    for f in RUN_FILES {
+        assert!(dir.path().join(f).exists(), "{f} missing");
+    }
+    let second = train_act(&data, &config, &quick_train(6), dir.path(), true).unwrap();
+    assert_eq!(second.resumed_after, Some(5));
+    assert_eq!(second.log.len(), 6);
+    assert_eq!(second.log[..5], first.log[..]);
+    assert!(second.log[5].step > first.log[4].step);
+    let mut policy = ActPolicy::load(&second.last_checkpoint, Some(&config)).unwrap();
+    assert_eq!(policy.predict(&history(0)).unwrap().poses.len(), 16);
+    let other = ActConfig {
+        latent_dim: 4,
+        ..config
+    };
+    let err = train_act(&data, &other, &quick_train(7), dir.path(), true).unwrap_err();
+    assert!(err.to_string().contains("latent_dim"), "{err}");
+}

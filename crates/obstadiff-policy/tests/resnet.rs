@@ -1,0 +1,201 @@
+//! ResNet-18 encoder of the baselines: parameter counts, shapes, crops, DP condition.
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use obstadiff_core::frame::{DepthImage, RgbImage};
+use obstadiff_core::policy::PolicyFrame;
+use obstadiff_core::pose::Pose;
+use obstadiff_core::tob::Tob;
+use obstadiff_policy::resnet::{
+    CROP_RATIO, Crop, DpResnetEncoder, ImageInput, ObsEncoder, Resnet18, ResnetConfig, center_crop,
+    center_crop_offset, crop_size, random_crop,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// torchvision's resnet18 has 11 689 512 parameters, 513 000 of them in `fc`; GroupNorm has
+/// the same two per channel as BatchNorm. Four input channels add 64·7·7 to conv1.
+#[test]
+fn resnet18_has_torchvision_parameter_count() {
+    let device = Device::flex();
+    let rgb = Resnet18::new(ResnetConfig::resnet18(3), &device).unwrap();
+    assert_eq!(rgb.num_params(), 11_689_512 - 513_000);
+    let tob = Resnet18::new(ResnetConfig::resnet18(4), &device).unwrap();
+    assert_eq!(tob.num_params(), 11_689_512 - 513_000 + 64 * 7 * 7);
+}
+
+#[test]
+fn resnet18_feature_map_and_pooled_shapes() {
+    let device = Device::flex();
+    for (channels, h, w, fh, fw) in [(3, 64, 64, 2, 2), (4, 96, 128, 3, 4)] {
+        let net = Resnet18::new(ResnetConfig::resnet18(channels), &device).unwrap();
+        let x = Tensor::<4>::ones([2, channels, h, w], &device);
+        assert_eq!(net.feature_map(x.clone()).dims(), [2, 512, fh, fw]);
+        assert_eq!(net.pooled(x).dims(), [2, 512]);
+    }
+    let bad = ResnetConfig {
+        in_channels: 3,
+        base_width: 24,
+    };
+    assert!(Resnet18::new(bad, &device).is_err());
+}
+
+#[test]
+fn dp_condition_is_two_steps_of_512_plus_pose() {
+    let device = Device::flex();
+    let config = ResnetConfig::resnet18(3);
+    let enc = ObsEncoder::Resnet(DpResnetEncoder::new(config, &device).unwrap());
+    assert_eq!(DpResnetEncoder::out_dim(config), 519);
+    // Batch 2, T_o = 2 → 4 frames.
+    let images = Tensor::<4>::ones([4, 3, 40, 48], &device);
+    let poses = Tensor::<2>::zeros([4, 7], &device);
+    let cond = enc
+        .global_cond(images, poses.clone(), 2, Crop::Center)
+        .unwrap();
+    assert_eq!(cond.dims(), [2, 1038]);
+    // The pose is carried through unchanged at the end of each step's row.
+    let row: Vec<f32> = cond
+        .slice([0..1, 512..519])
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    assert_eq!(row, vec![0.0; 7]);
+}
+
+fn ramp(n: usize, c: usize, h: usize, w: usize, device: &Device) -> Tensor<4> {
+    let data: Vec<f32> = (0..n * c * h * w).map(|i| i as f32).collect();
+    Tensor::<4>::from_data(TensorData::new(data, [n, c, h, w]), device)
+}
+
+#[test]
+fn crops_are_seeded_and_cut_the_right_window() {
+    assert_eq!(crop_size(240, 320, CROP_RATIO), (216, 288));
+    assert_eq!(crop_size(96, 128, CROP_RATIO), (86, 115));
+    assert_eq!(center_crop_offset((10, 12), (8, 8)), (1, 2));
+    let device = Device::flex();
+    let (n, c, h, w) = (3, 2, 10, 12);
+    let x = ramp(n, c, h, w, &device);
+    let a: Vec<f32> = random_crop(x.clone(), (8, 8), &mut ChaCha8Rng::seed_from_u64(5))
+        .unwrap()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    let b: Vec<f32> = random_crop(x.clone(), (8, 8), &mut ChaCha8Rng::seed_from_u64(5))
+        .unwrap()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    assert_eq!(a, b);
+    // Each crop is a contiguous window of its own image: consecutive values in a row.
+    for img in 0..n {
+        let first = a[img * c * 64];
+        let (top, left) = (
+            (first as usize % (h * w)) / w,
+            (first as usize % (h * w)) % w,
+        );
+        assert!(top + 8 <= h && left + 8 <= w);
+        assert_eq!(first as usize / (c * h * w), img);
+        for y in 0..8 {
+            for xx in 0..8 {
+                let expect = (img * c * h * w + (top + y) * w + left + xx) as f32;
+                assert_eq!(a[img * c * 64 + y * 8 + xx], expect);
+            }
+        }
+    }
+    let centre: Vec<f32> = center_crop(x, (8, 8))
+        .unwrap()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    assert_eq!(centre[0], (w + 2) as f32);
+    assert!(
+        random_crop(
+            ramp(1, 1, 4, 4, &device),
+            (5, 4),
+            &mut ChaCha8Rng::seed_from_u64(0)
+        )
+        .is_err()
+    );
+}
+
+#[test]
+fn image_inputs_select_and_resize_channels() {
+    let (h, w) = (4, 6);
+    let mut tob = Tob {
+        height: h as u32,
+        width: w as u32,
+        data: vec![0.0; 4 * h * w],
+    };
+    tob.data[3 * h * w..].fill(0.25);
+    let frame = PolicyFrame {
+        rgb: RgbImage::from_pixel(12, 8, image::Rgb([255, 0, 51])),
+        depth: DepthImage::new(12, 8),
+        tob,
+        ee_pose: Pose::from_position(0.0, 0.0, 0.0),
+    };
+    let mut rgb = Vec::new();
+    ImageInput::Rgb
+        .append_pixels(&frame, h, w, &mut rgb)
+        .unwrap();
+    assert_eq!(rgb.len(), 3 * h * w);
+    assert!(rgb[..h * w].iter().all(|&v| (v - 1.0).abs() < 1e-6));
+    assert!(rgb[2 * h * w..].iter().all(|&v| (v - 0.2).abs() < 1e-6));
+    let mut rgbd = Vec::new();
+    ImageInput::Rgbd
+        .append_pixels(&frame, h, w, &mut rgbd)
+        .unwrap();
+    assert_eq!(rgbd.len(), 4 * h * w);
+    assert_eq!(rgbd[3 * h * w..], vec![0.25; h * w][..]);
+    let mut t = Vec::new();
+    ImageInput::Tob.append_pixels(&frame, h, w, &mut t).unwrap();
+    assert_eq!(t, frame.tob.data);
+    assert!(
+        ImageInput::Tob
+            .append_pixels(&frame, h + 1, w, &mut t)
+            .is_err()
+    );
+}
+
+#[test]
+fn structured_encoder_ignores_the_crop_and_resnet_crops_randomly() {
+    use obstadiff_policy::encoder::{EncoderConfig, StructuredObsEncoder};
+    let device = Device::flex();
+    let structured = ObsEncoder::Structured(StructuredObsEncoder::new(
+        EncoderConfig {
+            mask_channels: 32,
+            depth_channels: 16,
+        },
+        &device,
+    ));
+    let tobs = ramp(2, 4, 16, 16, &device).div_scalar(2048.0);
+    let poses = Tensor::<2>::zeros([2, 7], &device);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let a = structured
+        .global_cond(tobs.clone(), poses.clone(), 1, Crop::Random(&mut rng))
+        .unwrap();
+    let b = structured
+        .global_cond(tobs.clone(), poses.clone(), 1, Crop::Center)
+        .unwrap();
+    assert_eq!(a.dims(), [1, 206]);
+    assert_eq!(
+        a.into_data().try_to_vec::<f32>().unwrap(),
+        b.into_data().try_to_vec::<f32>().unwrap()
+    );
+    let config = ResnetConfig {
+        in_channels: 4,
+        base_width: 16,
+    };
+    let resnet = ObsEncoder::Resnet(DpResnetEncoder::new(config, &device).unwrap());
+    let run = |seed: u64| -> Vec<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        resnet
+            .global_cond(tobs.clone(), poses.clone(), 1, Crop::Random(&mut rng))
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    };
+    assert_eq!(run(3).len(), 2 * (128 + 7));
+    assert_eq!(run(3), run(3));
+    assert_ne!(run(3), run(4));
+}
