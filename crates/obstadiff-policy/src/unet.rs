@@ -39,29 +39,61 @@ impl UnetConfig {
     }
 }
 
-/// Stride-1 Conv1d with `k / 2` zero padding as im2col + one matrix product: on burn-flex
-/// this is 1.5–4.5× faster than its direct `conv1d` at the U-Net's sizes (batch 1, 64–512
-/// channels, 4–16 steps; measured in this crate), in the forward and the backward pass.
+/// Stride-1 Conv1d with `k / 2` zero padding on a channel-last sequence `x [B, T, C]`, as
+/// im2col + one 2-D matrix product `[B·T, C·k] × [C·k, C_out]`.
+///
+/// The U-Net runs channel-last (`[B, T, C]`, the layout of the action sequence itself) so
+/// that every convolution is a single GEMM over all `B·T` positions: its weight gradient
+/// is then one product with inner size `B·T` instead of a per-sample `[B, C_out, C·k]`
+/// tensor summed over the batch (that tensor, ~40 MB per convolution at batch 32, was most
+/// of the training time), and no activation is transposed. The columns are ordered
+/// `(c, j)` so that the weight `[C_out, C, k]` is used as a transposed view, without a copy.
 /// The weights stay in burn's `Conv1d` module, so checkpoints are unchanged.
 pub fn conv1d_same(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
     let w = conv.weight.val();
-    let [b, c, t] = x.dims();
+    let [b, t, c] = x.dims();
     let [c_out, _, k] = w.dims();
     let cols = if k == 1 {
-        x
+        x.reshape([b * t, c])
     } else {
         let p = k / 2;
-        let zeros = Tensor::<3>::zeros([b, c, p], &x.device());
-        let padded = Tensor::cat(vec![zeros.clone(), x, zeros], 2);
+        let zeros = Tensor::<3>::zeros([b, p, c], &x.device());
+        let padded = Tensor::cat(vec![zeros.clone(), x, zeros], 1);
         let shifted: Vec<Tensor<3>> = (0..k)
-            .map(|j| padded.clone().slice([0..b, 0..c, j..j + t]))
+            .map(|j| padded.clone().slice([0..b, j..j + t, 0..c]))
             .collect();
-        Tensor::stack::<4>(shifted, 2).reshape([b, c * k, t])
+        Tensor::stack::<4>(shifted, 3).reshape([b * t, c * k])
     };
-    let y = w.reshape([1, c_out, c * k]).matmul(cols);
-    match &conv.bias {
-        Some(bias) => y + bias.val().reshape([1, c_out, 1]),
+    let y = cols.matmul(w.reshape([c_out, c * k]).transpose());
+    let y = match &conv.bias {
+        Some(bias) => y + bias.val().unsqueeze_dim(0),
         None => y,
+    };
+    y.reshape([b, t, c_out])
+}
+
+/// A burn convolution module (channel-first) applied to a channel-last sequence.
+fn channel_first<F: FnOnce(Tensor<3>) -> Tensor<3>>(x: Tensor<3>, f: F) -> Tensor<3> {
+    f(x.swap_dims(1, 2)).swap_dims(1, 2)
+}
+
+/// burn's `GroupNorm` (same statistics: biased variance over the group's channels and all
+/// steps, then `γ·x̂ + β`) on a channel-last sequence `x [B, T, C]`.
+pub fn group_norm(norm: &GroupNorm, x: Tensor<3>) -> Tensor<3> {
+    let [b, t, c] = x.dims();
+    let g = norm.num_groups;
+    let x = x.reshape([b, t, g, c / g]);
+    // Mean over the group's channels, then over the steps: equal counts, so the mean of
+    // the means is the group mean.
+    let mean = x.clone().mean_dim(3).mean_dim(1);
+    let centred = x - mean;
+    let var = centred.clone().square().mean_dim(3).mean_dim(1);
+    let normed = (centred / var.add_scalar(norm.epsilon).sqrt()).reshape([b, t, c]);
+    match (&norm.gamma, &norm.beta) {
+        (Some(gamma), Some(beta)) => {
+            normed * gamma.val().reshape([1, 1, c]) + beta.val().reshape([1, 1, c])
+        }
+        _ => normed,
     }
 }
 
@@ -83,8 +115,9 @@ impl Conv1dBlock {
         }
     }
 
+    /// `[B, T, C_in] → [B, T, C_out]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        mish(self.norm.forward(conv1d_same(&self.conv, x)))
+        mish(group_norm(&self.norm, conv1d_same(&self.conv, x)))
     }
 }
 
@@ -141,13 +174,13 @@ impl ConditionalResidualBlock1d {
         mish_global.matmul(w.slice([step_dim..rows, 0..out]))
     }
 
-    /// `x [B, C_in, T]`, `film [B, 2C]` → `[B, C, T]`.
+    /// `x [B, T, C_in]`, `film [B, 2C]` → `[B, T, C]`.
     pub fn forward(&self, x: Tensor<3>, film: Tensor<2>) -> Tensor<3> {
         let [b, _] = film.dims();
         let c = self.channels;
         let film = film.reshape([b, 2, c]);
-        let scale = film.clone().slice([0..b, 0..1, 0..c]).reshape([b, c, 1]);
-        let bias = film.slice([0..b, 1..2, 0..c]).reshape([b, c, 1]);
+        let scale = film.clone().slice([0..b, 0..1, 0..c]);
+        let bias = film.slice([0..b, 1..2, 0..c]);
         let out = self.block1.forward(x.clone()) * scale + bias;
         let out = self.block2.forward(out);
         let res = match &self.residual {
@@ -353,14 +386,14 @@ impl ConditionalUnet1d {
     fn forward_film(&self, sample: Tensor<3>, films: &[Tensor<2>]) -> Tensor<3> {
         let mut films = films.iter().cloned();
         let mut next = || films.next().expect("one FiLM term per residual block");
-        let mut x = sample.swap_dims(1, 2);
+        let mut x = sample;
         let mut skips = Vec::with_capacity(self.down.len());
         for l in &self.down {
             x = l.res1.forward(x, next());
             x = l.res2.forward(x, next());
             skips.push(x.clone());
             if let Some(ds) = &l.downsample {
-                x = ds.forward(x);
+                x = channel_first(x, |x| ds.forward(x));
             }
         }
         for m in &self.mid {
@@ -368,13 +401,12 @@ impl ConditionalUnet1d {
         }
         for l in &self.up {
             let skip = skips.pop().expect("one skip per up level");
-            x = Tensor::cat(vec![x, skip], 1);
+            x = Tensor::cat(vec![x, skip], 2);
             x = l.res1.forward(x, next());
             x = l.res2.forward(x, next());
-            x = l.upsample.forward(x);
+            x = channel_first(x, |x| l.upsample.forward(x));
         }
-        let x = conv1d_same(&self.final_conv, self.final_block.forward(x));
-        x.swap_dims(1, 2)
+        conv1d_same(&self.final_conv, self.final_block.forward(x))
     }
 }
 
@@ -399,39 +431,51 @@ mod tests {
         let c = config();
         let b = Conv1dBlock::new(7, 16, 5, 8, &device);
         assert_eq!(
-            b.forward(Tensor::zeros([2, 7, 16], &device)).dims(),
-            [2, 16, 16]
+            b.forward(Tensor::zeros([2, 12, 7], &device)).dims(),
+            [2, 12, 16]
         );
         let r = ConditionalResidualBlock1d::new(7, 16, 26, &c, &device);
         let y = r.forward(
-            Tensor::zeros([2, 7, 16], &device),
+            Tensor::zeros([2, 12, 7], &device),
             Tensor::zeros([2, 32], &device),
         );
-        assert_eq!(y.dims(), [2, 16, 16]);
+        assert_eq!(y.dims(), [2, 12, 16]);
         assert_eq!(sinusoidal_embedding(&[0, 5], 16).len(), 32);
     }
 
+    fn max_diff(a: Tensor<3>, b: Tensor<3>) -> f32 {
+        let a: Vec<f32> = a.into_data().try_to_vec().unwrap();
+        let b: Vec<f32> = b.into_data().try_to_vec().unwrap();
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(&b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f32::max)
+    }
+
+    fn normal(shape: [usize; 3], device: &Device) -> Tensor<3> {
+        Tensor::<3>::random(shape, burn::tensor::Distribution::Normal(0.0, 1.0), device)
+    }
+
     #[test]
-    fn im2col_conv_matches_burn_conv1d() {
+    fn channel_last_conv_and_norm_match_burn() {
         let device = Device::flex();
         for k in [1, 5] {
             let conv = Conv1dConfig::new(6, 4, k)
                 .with_padding(PaddingConfig1d::Explicit(k / 2, k / 2))
                 .init(&device);
-            let x = Tensor::<3>::random(
-                [2, 6, 8],
-                burn::tensor::Distribution::Normal(0.0, 1.0),
-                &device,
-            );
-            let a: Vec<f32> = conv.forward(x.clone()).into_data().try_to_vec().unwrap();
-            let b: Vec<f32> = conv1d_same(&conv, x).into_data().try_to_vec().unwrap();
-            let max = a
-                .iter()
-                .zip(&b)
-                .map(|(p, q)| (p - q).abs())
-                .fold(0.0, f32::max);
-            assert!(max < 1e-5, "k = {k}: {max}");
+            let x = normal([2, 6, 8], &device);
+            let want = conv.forward(x.clone());
+            let got = conv1d_same(&conv, x.swap_dims(1, 2)).swap_dims(1, 2);
+            assert!(max_diff(want, got) < 1e-5, "k = {k}");
         }
+        let mut norm = GroupNormConfig::new(2, 8).init(&device);
+        norm.gamma = norm.gamma.map(|g| g.map(|g| g.add_scalar(0.5)));
+        norm.beta = norm.beta.map(|b| b.map(|b| b.add_scalar(-0.25)));
+        let x = normal([3, 8, 5], &device).mul_scalar(3.0).add_scalar(1.0);
+        let want = norm.forward(x.clone());
+        let got = group_norm(&norm, x.swap_dims(1, 2)).swap_dims(1, 2);
+        assert!(max_diff(want, got) < 1e-5);
     }
 
     #[test]
