@@ -1,5 +1,15 @@
-//! In-memory training data: per frame a TOB at the policy resolution, the end-effector pose
-//! and the action, plus the cumulative `episode_ends` of Diffusion Policy's ReplayBuffer.
+//! In-memory training data: per frame an image observation at the policy resolution, the
+//! end-effector pose and the action, plus the cumulative `episode_ends` of Diffusion
+//! Policy's ReplayBuffer.
+//!
+//! Images are stored as `u8` `[N, C, H, W]` (channel-major per frame), a value `v ∈ [0, 1]`
+//! as `round(255·v)`, and decoded to `f32` (`/255`) only when a batch is assembled: a
+//! quarter of the memory of `f32` (the quick preset's TOBs: 0.45 GB instead of 1.8 GB; the
+//! paper's: ≈ 2.8 GB instead of ≈ 11 GB). For TOBs (`C = 4`) the three masks are exactly
+//! 0 or 1 and survive unchanged; the normalised depth is quantised to steps of 1/255 (an
+//! error of at most 1/510, i.e. 0.2 % of the depth range — finer than the D455's depth noise
+//! at the bottleneck distance). Inference feeds the unquantised TOB. The same struct holds
+//! RGB (`C = 3`) or RGB-D (`C = 4`) images for the baselines.
 
 use obstadiff_core::sampler::check_episode_ends;
 use obstadiff_core::tob::Tob;
@@ -7,21 +17,32 @@ use obstadiff_core::tob::Tob;
 use crate::config::POSE_DIM;
 use crate::{Error, Result};
 
+/// `v ∈ [0, 1]` as the nearest multiple of 1/255 (out-of-range values are clamped).
+pub fn quantize(v: f32) -> u8 {
+    (v.clamp(0.0, 1.0) * 255.0).round() as u8
+}
+
+/// The stored byte back in `[0, 1]`.
+pub fn dequantize(b: u8) -> f32 {
+    f32::from(b) / 255.0
+}
+
 /// Frames of every episode, concatenated over time.
 #[derive(Clone, Debug)]
 pub struct TrainingSet {
+    channels: usize,
     height: usize,
     width: usize,
-    /// `n_frames × 4 × height × width`, channel-major per frame, values in `[0, 1]`.
-    tobs: Vec<f32>,
+    /// `n_frames × channels × height × width`, channel-major per frame, `round(255·v)`.
+    images: Vec<u8>,
     ee_poses: Vec<[f32; POSE_DIM]>,
     actions: Vec<[f32; POSE_DIM]>,
     episode_ends: Vec<u64>,
 }
 
 impl TrainingSet {
-    /// Checks that every array has one entry per frame and that `episode_ends` ends at the
-    /// frame count.
+    /// TOBs as `f32` in `[0, 1]` (`n_frames × 4 × height × width`), stored quantised (see
+    /// the module docs); a value outside `[0, 1]` or not finite is an error.
     pub fn new(
         height: usize,
         width: usize,
@@ -30,15 +51,46 @@ impl TrainingSet {
         actions: Vec<[f32; POSE_DIM]>,
         episode_ends: Vec<u64>,
     ) -> Result<Self> {
-        let n = ee_poses.len();
-        let frame = Tob::CHANNELS * height * width;
-        if height == 0 || width == 0 {
-            return Err(Error::Data(format!("TOB size {height}×{width} is empty")));
-        }
-        if tobs.len() != n * frame {
+        if let Some(v) = tobs.iter().find(|v| !(0.0..=1.0).contains(*v)) {
             return Err(Error::Data(format!(
-                "tobs hold {} values, expected {n} frames × 4 × {height} × {width} = {}",
-                tobs.len(),
+                "TOB value {v} is outside [0, 1] (or not finite)"
+            )));
+        }
+        let images = tobs.into_iter().map(quantize).collect();
+        Self::from_images(
+            Tob::CHANNELS,
+            height,
+            width,
+            images,
+            ee_poses,
+            actions,
+            episode_ends,
+        )
+    }
+
+    /// Images already quantised (`n_frames × channels × height × width` bytes, see
+    /// [`quantize`]). Checks that every array has one entry per frame and that
+    /// `episode_ends` ends at the frame count.
+    pub fn from_images(
+        channels: usize,
+        height: usize,
+        width: usize,
+        images: Vec<u8>,
+        ee_poses: Vec<[f32; POSE_DIM]>,
+        actions: Vec<[f32; POSE_DIM]>,
+        episode_ends: Vec<u64>,
+    ) -> Result<Self> {
+        let n = ee_poses.len();
+        let frame = channels * height * width;
+        if frame == 0 {
+            return Err(Error::Data(format!(
+                "image size {channels}×{height}×{width} is empty"
+            )));
+        }
+        if images.len() != n * frame {
+            return Err(Error::Data(format!(
+                "images hold {} values, expected {n} frames × {channels} × {height} × {width} = {}",
+                images.len(),
                 n * frame
             )));
         }
@@ -56,20 +108,23 @@ impl TrainingSet {
             )));
         }
         let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
-        if !finite(&tobs)
-            || !ee_poses.iter().all(|p| finite(p))
-            || !actions.iter().all(|a| finite(a))
-        {
+        if !ee_poses.iter().all(|p| finite(p)) || !actions.iter().all(|a| finite(a)) {
             return Err(Error::Data("non-finite value in the training data".into()));
         }
         Ok(Self {
+            channels,
             height,
             width,
-            tobs,
+            images,
             ee_poses,
             actions,
             episode_ends,
         })
+    }
+
+    /// Image channels (4 for TOBs).
+    pub fn channels(&self) -> usize {
+        self.channels
     }
 
     pub fn height(&self) -> usize {
@@ -92,10 +147,15 @@ impl TrainingSet {
         &self.episode_ends
     }
 
-    /// TOB of frame `i`, `4 × H × W`.
-    pub fn tob(&self, i: usize) -> &[f32] {
-        let n = Tob::CHANNELS * self.height * self.width;
-        &self.tobs[i * n..(i + 1) * n]
+    /// Stored bytes of frame `i`'s image, `C × H × W`.
+    pub fn image(&self, i: usize) -> &[u8] {
+        let n = self.channels * self.height * self.width;
+        &self.images[i * n..(i + 1) * n]
+    }
+
+    /// Appends frame `i`'s image decoded to `[0, 1]`, `C × H × W`.
+    pub fn append_image(&self, i: usize, out: &mut Vec<f32>) {
+        out.extend(self.image(i).iter().map(|&b| dequantize(b)));
     }
 
     pub fn ee_pose(&self, i: usize) -> &[f32; POSE_DIM] {
@@ -140,7 +200,7 @@ mod tests {
             vec![[0.0; 7]; 2],
             vec![2],
         );
-        assert!(short.unwrap_err().to_string().contains("tobs"));
+        assert!(short.unwrap_err().to_string().contains("images"));
         let ends = TrainingSet::new(
             2,
             3,
@@ -150,5 +210,45 @@ mod tests {
             vec![1],
         );
         assert!(ends.is_err());
+        let outside = TrainingSet::new(
+            2,
+            3,
+            vec![1.5; 24],
+            vec![[0.0; 7]],
+            vec![[0.0; 7]],
+            vec![1],
+        );
+        assert!(outside.unwrap_err().to_string().contains("outside"));
+    }
+
+    #[test]
+    fn images_are_stored_as_bytes_masks_exact_depth_to_1_255() {
+        let mut tob = vec![0.0f32; 4 * 2 * 3];
+        tob[..6].copy_from_slice(&[1.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
+        let depth = [0.0, 0.123, 0.5, 0.777, 0.999, 1.0];
+        tob[18..].copy_from_slice(&depth);
+        let set = TrainingSet::new(2, 3, tob.clone(), vec![[0.0; 7]], vec![[0.0; 7]], vec![1])
+            .unwrap();
+        assert_eq!((set.channels(), set.image(0).len()), (4, 24));
+        let mut out = Vec::new();
+        set.append_image(0, &mut out);
+        assert_eq!(out[..18], tob[..18]);
+        for (got, want) in out[18..].iter().zip(depth) {
+            assert!((got - want).abs() <= 0.5 / 255.0 + 1e-7, "{got} vs {want}");
+        }
+        let rgb = TrainingSet::from_images(
+            3,
+            1,
+            2,
+            vec![0, 255, 10, 20, 30, 40],
+            vec![[0.0; 7]],
+            vec![[0.0; 7]],
+            vec![1],
+        )
+        .unwrap();
+        let mut out = Vec::new();
+        rgb.append_image(0, &mut out);
+        assert_eq!(out[..2], [0.0, 1.0]);
+        assert_eq!(out.len(), 6);
     }
 }

@@ -25,6 +25,7 @@ use burn::tensor::{Bytes, Device};
 use indicatif::{ProgressBar, ProgressStyle};
 use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
+use obstadiff_core::tob::Tob;
 use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -128,7 +129,7 @@ impl Batcher<'_> {
         for &s in samples {
             let frames = sampler.frames(s).unwrap_or_default();
             for &f in &frames[..t_o] {
-                batch.tobs.extend_from_slice(self.data.tob(f));
+                self.data.append_image(f, &mut batch.tobs);
                 batch.poses.extend_from_slice(self.data.ee_pose(f));
             }
             let mut actions: Vec<f32> = frames.iter().flat_map(|&f| *self.data.action(f)).collect();
@@ -226,9 +227,13 @@ pub fn train(
 ) -> Result<TrainReport> {
     policy.validate()?;
     train.validate()?;
-    if data.height() != policy.obs_height || data.width() != policy.obs_width {
+    if data.channels() != Tob::CHANNELS
+        || data.height() != policy.obs_height
+        || data.width() != policy.obs_width
+    {
         return Err(Error::Data(format!(
-            "training TOBs are {}×{}, policy.obs_height×obs_width is {}×{}",
+            "training images are {}×{}×{}, the policy takes TOBs of 4×{}×{}",
+            data.channels(),
             data.height(),
             data.width(),
             policy.obs_height,

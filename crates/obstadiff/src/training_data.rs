@@ -9,7 +9,9 @@
 use anyhow::{Context, Result};
 use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Detector, Observation};
+use obstadiff_core::tob::Tob;
 use obstadiff_policy::TrainingSet;
+use obstadiff_policy::data::quantize;
 use obstadiff_sim::detector::SimDetector;
 
 use crate::config::Config;
@@ -30,6 +32,7 @@ pub fn training_set(cfg: &Config, dataset: &Dataset, seed: u64) -> Result<Traini
         cfg.target_state.clone(),
         cfg.depth.hole_fill_max_age,
     );
+    // TOBs go straight into the set's byte storage (see `obstadiff_policy::data`).
     let (mut tobs, mut ee_poses, mut actions) = (Vec::new(), Vec::new(), Vec::new());
     let mut start = 0usize;
     for (ep, &end) in ends.iter().enumerate() {
@@ -48,13 +51,14 @@ pub fn training_set(cfg: &Config, dataset: &Dataset, seed: u64) -> Result<Traini
             let perceived = perception
                 .process(&obs, &dets)
                 .with_context(|| format!("episode {ep}, frame {i}"))?;
-            tobs.extend_from_slice(&perceived.frame.tob.data);
+            tobs.extend(perceived.frame.tob.data.iter().map(|&v| quantize(v)));
             ee_poses.push(obs.ee_pose.canonical().to_vec7_f32());
             actions.push(frames.action(i)?.canonical().to_vec7_f32());
         }
         start = end as usize;
     }
-    Ok(TrainingSet::new(
+    Ok(TrainingSet::from_images(
+        Tob::CHANNELS,
         cfg.tob.height as usize,
         cfg.tob.width as usize,
         tobs,

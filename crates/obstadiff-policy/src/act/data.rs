@@ -40,7 +40,7 @@ impl Demonstrations for TrainingSet {
         [Tob::CHANNELS, self.height(), self.width()]
     }
     fn append_image(&self, i: usize, out: &mut Vec<f32>) {
-        out.extend_from_slice(self.tob(i));
+        TrainingSet::append_image(self, i, out);
     }
     fn ee_pose(&self, i: usize) -> [f32; POSE_DIM] {
         *TrainingSet::ee_pose(self, i)
