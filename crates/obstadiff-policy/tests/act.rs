@@ -13,6 +13,7 @@ use obstadiff_policy::act::checkpoint::{ActMeta, act_checkpoint_bytes, act_model
 use obstadiff_policy::act::data::{ActNormalizer, MeanStd};
 use obstadiff_policy::act::model::kl_divergence;
 use obstadiff_policy::act::{ActConfig, ActModel, ActPolicy, ActTrainConfig, train_act};
+use obstadiff_policy::data::quantize;
 use obstadiff_policy::resnet::ImageInput;
 use obstadiff_policy::{Error, TrainingSet};
 
@@ -297,4 +298,33 @@ fn training_falls_writes_its_files_and_resumes() {
     };
     let err = train_act(&data, &other, &quick_train(7), dir.path(), true).unwrap_err();
     assert!(err.to_string().contains("latent_dim"), "{err}");
+}
+
+/// ACT(RGB): a three-channel training set and an RGB policy input.
+#[test]
+fn act_rgb_trains_on_a_three_channel_set_and_predicts_from_rgb_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ActConfig {
+        image_input: ImageInput::Rgb,
+        ..tiny(H, W)
+    };
+    let (mut images, mut poses, mut actions) = (Vec::new(), Vec::new(), Vec::new());
+    for ep in 0..2 {
+        for i in 0..LEN {
+            images.extend(demo_tob(ep)[..3 * H * W].iter().map(|&v| quantize(v)));
+            poses.push(demo_action(ep, i.saturating_sub(1)));
+            actions.push(demo_action(ep, i));
+        }
+    }
+    let ends = vec![LEN as u64, 2 * LEN as u64];
+    let data = TrainingSet::from_images(3, H, W, images, poses, actions, ends).unwrap();
+    let tob_config = tiny(H, W);
+    assert!(train_act(&data, &tob_config, &quick_train(1), dir.path(), false).is_err());
+    let report = train_act(&data, &config, &quick_train(1), dir.path(), false).unwrap();
+    let mut policy = ActPolicy::load(&report.last_checkpoint, Some(&config)).unwrap();
+    let mut h = history(0);
+    let mut frame = h.latest().unwrap().clone();
+    frame.rgb = RgbImage::from_pixel(2 * W as u32, 2 * H as u32, image::Rgb([0, 255, 0]));
+    h.push(frame);
+    assert_eq!(policy.predict(&h).unwrap().poses.len(), 16);
 }

@@ -199,3 +199,69 @@ fn structured_encoder_ignores_the_crop_and_resnet_crops_randomly() {
     assert_eq!(run(3), run(3));
     assert_ne!(run(3), run(4));
 }
+
+/// The 1038-D DP condition plugs into the existing conditional U-Net unchanged.
+#[test]
+fn dp_condition_drives_the_unet() {
+    use obstadiff_policy::unet::{ConditionalUnet1d, UnetConfig};
+    let device = Device::flex();
+    let enc = ObsEncoder::Resnet(DpResnetEncoder::new(ResnetConfig::resnet18(4), &device).unwrap());
+    let cond = enc
+        .global_cond(
+            Tensor::<4>::ones([2, 4, 32, 32], &device),
+            Tensor::<2>::zeros([2, 7], &device),
+            1,
+            Crop::Center,
+        )
+        .unwrap();
+    let unet = ConditionalUnet1d::new(
+        &UnetConfig {
+            input_dim: 7,
+            global_cond_dim: cond.dims()[1],
+            step_embed_dim: 16,
+            down_dims: vec![16, 32],
+            kernel_size: 5,
+            n_groups: 8,
+        },
+        &device,
+    );
+    let out = unet.forward(Tensor::<3>::zeros([1, 16, 7], &device), &[10], cond);
+    assert_eq!(out.dims(), [1, 16, 7]);
+}
+
+/// Saved with `skip_enum_variants(true)`, an `ObsEncoder` field keeps the tensor names of a
+/// plain `StructuredObsEncoder` field (`encoder.masks…`), so ObstaDiff checkpoints written
+/// before the seam still load.
+#[test]
+fn enum_seam_keeps_checkpoint_names() {
+    use burn::store::{ModuleSnapshot, SafetensorsStore};
+    use obstadiff_policy::encoder::{EncoderConfig, StructuredObsEncoder};
+    #[derive(Module, Debug)]
+    struct Model {
+        encoder: ObsEncoder,
+    }
+    let device = Device::flex();
+    let config = EncoderConfig {
+        mask_channels: 16,
+        depth_channels: 16,
+    };
+    let model = Model {
+        encoder: ObsEncoder::Structured(StructuredObsEncoder::new(config, &device)),
+    };
+    let mut store = SafetensorsStore::from_bytes(None).skip_enum_variants(true);
+    model.save_into(&mut store).unwrap();
+    let bytes = store.get_bytes().unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header = String::from_utf8_lossy(&bytes[8..8 + n]).to_string();
+    assert!(
+        header.contains("\"encoder.masks.blocks.0.conv.weight\""),
+        "{header}"
+    );
+    assert!(!header.contains("Structured"));
+    let mut fresh = Model {
+        encoder: ObsEncoder::Structured(StructuredObsEncoder::new(config, &device)),
+    };
+    let mut load = SafetensorsStore::from_bytes(Some(bytes)).skip_enum_variants(true);
+    let result = fresh.load_from(&mut load).unwrap();
+    assert!(result.missing.is_empty() && result.errors.is_empty());
+}

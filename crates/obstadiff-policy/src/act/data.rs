@@ -4,7 +4,6 @@
 use std::ops::Range;
 
 use obstadiff_core::sampler::SequenceSampler;
-use obstadiff_core::tob::Tob;
 use serde::{Deserialize, Serialize};
 
 use crate::config::POSE_DIM;
@@ -25,7 +24,7 @@ pub trait Demonstrations {
     fn action(&self, i: usize) -> [f32; POSE_DIM];
 }
 
-/// The crate's training set holds TOBs (ACT(TOB)).
+/// The crate's training set: TOBs for ACT(TOB), RGB for ACT(RGB), by its channel count.
 impl Demonstrations for TrainingSet {
     fn n_episodes(&self) -> usize {
         TrainingSet::n_episodes(self)
@@ -37,7 +36,7 @@ impl Demonstrations for TrainingSet {
         TrainingSet::episode_frames(self, episode)
     }
     fn image_shape(&self) -> [usize; 3] {
-        [Tob::CHANNELS, self.height(), self.width()]
+        [self.channels(), self.height(), self.width()]
     }
     fn append_image(&self, i: usize, out: &mut Vec<f32>) {
         TrainingSet::append_image(self, i, out);
