@@ -35,7 +35,8 @@ pub fn check(world: &World, parts: &[Capsule], tip: &V3, reach: f64, touch: f64)
     let mut contacts: Vec<PartContact> = Vec::new();
     let mut min_clearance = reach;
     for c in parts {
-        world.capsule_distances(&c.a, &c.b, c.radius, reach, |id, d| {
+        // Only distances below the clearance so far, or penetrations, change the result.
+        world.capsule_distances_below(&c.a, &c.b, c.radius, reach, |id, d| {
             min_clearance = min_clearance.min(d);
             if d < 0.0 {
                 let role = world.scene().primitives[id].role;
@@ -51,6 +52,7 @@ pub fn check(world: &World, parts: &[Capsule], tip: &V3, reach: f64, touch: f64)
                     }),
                 }
             }
+            min_clearance.max(0.0)
         });
     }
     Contacts {
@@ -65,12 +67,22 @@ pub fn check(world: &World, parts: &[Capsule], tip: &V3, reach: f64, touch: f64)
 pub fn clearance(world: &World, parts: &[Capsule], reach: f64) -> f64 {
     let mut best = reach;
     for c in parts {
-        world.capsule_distances(&c.a, &c.b, c.radius, reach, |_, d| best = best.min(d));
+        world.capsule_distances_below(&c.a, &c.b, c.radius, reach, |_, d| {
+            best = best.min(d);
+            best
+        });
     }
     best
 }
 
 /// Whether any part comes closer than `margin` to an obstacle.
 pub fn collides(world: &World, parts: &[Capsule], margin: f64) -> bool {
-    clearance(world, parts, margin) < margin
+    parts.iter().any(|c| {
+        let mut hit = false;
+        world.capsule_distances_below(&c.a, &c.b, c.radius, margin, |_, d| {
+            hit |= d < margin;
+            if hit { f64::NEG_INFINITY } else { margin }
+        });
+        hit
+    })
 }

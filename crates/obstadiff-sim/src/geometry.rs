@@ -111,13 +111,24 @@ pub fn leaf_half_width(s: f64, side: f64, teeth: u32, tooth_depth: f64, asymmetr
     }
     // Ovate blade: widest at ~40 % of its length, pointed at both ends.
     let base = 2.2 * s * (1.0 - s) * (1.3 - 0.6 * s);
-    let tooth = (s * f64::from(teeth)).fract();
+    let tooth = fract(s * f64::from(teeth));
     let side_scale = if side >= 0.0 {
         1.0 + asymmetry
     } else {
         1.0 - asymmetry
     };
     0.5 * base * (1.0 - tooth_depth * tooth) * side_scale
+}
+
+/// `x.fract()` without the library call (same value up to the sign of a zero result:
+/// the truncating cast is exact below 2^52).
+#[inline]
+pub fn fract(x: f64) -> f64 {
+    if x.abs() < 4.0e15 {
+        x - x as i64 as f64
+    } else {
+        x.fract()
+    }
 }
 
 /// An axis-aligned bounding box.
@@ -231,8 +242,28 @@ enum SolidKind {
         asymmetry: f64,
         /// Outline polygon in local (x, y), closed.
         outline: Vec<[f64; 2]>,
+        /// Local box around the whole blade (exact outline), for distance culling.
+        rect: [V3; 2],
+        /// Runs of consecutive outline edges with their local boxes.
+        groups: Box<[EdgeGroup; OUTLINE_GROUPS]>,
     },
 }
+
+/// Consecutive edges `first..last` of a leaf outline and the local box of their points.
+#[derive(Clone, Debug)]
+struct EdgeGroup {
+    first: usize,
+    last: usize,
+    lo: V3,
+    hi: V3,
+}
+
+/// Number of edge groups a leaf outline is split into for distance queries.
+const OUTLINE_GROUPS: usize = 4;
+
+/// Upper bound of the blade profile `2.2 s (1 − s)(1.3 − 0.6 s)` of
+/// [`leaf_half_width`] (its maximum is 0.56187 at s ≈ 0.43).
+const LEAF_PROFILE_MAX: f64 = 0.5625;
 
 /// Samples per side of a leaf outline polygon used for distance queries (the camera uses
 /// the exact outline; 10 per side keeps the contact outline within ~2 mm of it).
@@ -283,6 +314,33 @@ impl Solid {
                     let hw = width * leaf_half_width(s, -1.0, teeth, tooth_depth, asymmetry);
                     outline.push([s * length, -hw]);
                 }
+                // |y| ≤ width · ½ · profile · side scale · tooth factor, each bounded.
+                let y_max = (width * 0.5 * LEAF_PROFILE_MAX)
+                    * (1.0 + asymmetry).abs().max((1.0 - asymmetry).abs())
+                    * (1.0 - tooth_depth).abs().max(1.0)
+                    + 1e-9;
+                let rect = [
+                    V3::new(-1e-9, -y_max, 0.0),
+                    V3::new(length + 1e-9, y_max, 0.0),
+                ];
+                let edges = outline.len() - 1;
+                let groups = Box::new(std::array::from_fn(|k| {
+                    let first = k * edges / OUTLINE_GROUPS;
+                    let last = (k + 1) * edges / OUTLINE_GROUPS;
+                    let pts = &outline[first..=last];
+                    let lo = pts.iter().fold(V3::repeat(f64::INFINITY), |m, p| {
+                        m.inf(&V3::new(p[0], p[1], 0.0))
+                    });
+                    let hi = pts.iter().fold(V3::repeat(f64::NEG_INFINITY), |m, p| {
+                        m.sup(&V3::new(p[0], p[1], 0.0))
+                    });
+                    EdgeGroup {
+                        first,
+                        last,
+                        lo,
+                        hi,
+                    }
+                }));
                 SolidKind::Leaf {
                     base,
                     rot: *rotation.to_rotation_matrix().matrix(),
@@ -292,10 +350,47 @@ impl Solid {
                     tooth_depth,
                     asymmetry,
                     outline,
+                    rect,
+                    groups,
                 }
             }
         };
         Solid { kind }
+    }
+
+    /// An oriented box containing the exact shape (padded for rounding): centre, axes
+    /// (columns) and half extents. The camera culls screen areas with it.
+    pub fn oriented_box(&self) -> (V3, Matrix3<f64>, V3) {
+        let pad = |h: V3| h.map(|x| x.abs() * (1.0 + 1e-9) + 1e-9);
+        let along = |a: &V3, b: &V3| {
+            let ab = b - a;
+            let len = ab.norm();
+            let u = if len > 1e-12 { ab / len } else { V3::x() };
+            let helper = if u.x.abs() < 0.9 { V3::x() } else { V3::y() };
+            let v = u.cross(&helper).normalize();
+            let w = u.cross(&v);
+            ((a + b) * 0.5, Matrix3::from_columns(&[u, v, w]), 0.5 * len)
+        };
+        match &self.kind {
+            SolidKind::Ellipsoid {
+                center, rot, radii, ..
+            } => (*center, *rot, pad(*radii)),
+            SolidKind::Cuboid { center, rot, half } => (*center, *rot, pad(*half)),
+            SolidKind::Capsule { a, b, radius } => {
+                let (c, r, h) = along(a, b);
+                (c, r, pad(V3::new(h + radius, *radius, *radius)))
+            }
+            SolidKind::Cylinder { a, b, radius } => {
+                let (c, r, h) = along(a, b);
+                (c, r, pad(V3::new(h, *radius, *radius)))
+            }
+            SolidKind::Leaf {
+                base, rot, rect, ..
+            } => {
+                let mid = (rect[0] + rect[1]) * 0.5;
+                (base + rot * mid, *rot, pad((rect[1] - rect[0]) * 0.5))
+            }
+        }
     }
 
     /// World-space bounding box.
@@ -537,6 +632,52 @@ impl Solid {
         }
     }
 
+    /// Distance from the segment `al`–`bl` (in the leaf's local frame) to the blade:
+    /// zero if it crosses the blade, else the nearest of its endpoints above the blade
+    /// and the outline's edges. Groups of edges whose box is farther than the best so
+    /// far, or farther than `cutoff`, are skipped (the minimum is unchanged within
+    /// `cutoff`; beyond it any value above `cutoff` may be returned).
+    fn leaf_segment_distance(&self, al: &V3, bl: &V3, cutoff: f64) -> f64 {
+        let SolidKind::Leaf {
+            outline, groups, ..
+        } = &self.kind
+        else {
+            return f64::INFINITY;
+        };
+        // Crossing the blade plane inside the outline.
+        if al.z * bl.z <= 0.0 && (al.z - bl.z).abs() > 1e-15 {
+            let t = al.z / (al.z - bl.z);
+            let p = al + (bl - al) * t;
+            if self.leaf_contains(p.x, p.y) {
+                return 0.0;
+            }
+        }
+        let mut best = f64::INFINITY;
+        for p in [al, bl] {
+            if self.leaf_contains(p.x, p.y) {
+                best = best.min(p.z.abs());
+            }
+        }
+        let mut gaps = [(0.0, 0usize); OUTLINE_GROUPS];
+        for (k, g) in groups.iter().enumerate() {
+            gaps[k] = (local_box_gap(al, bl, &g.lo, &g.hi), k);
+        }
+        gaps.sort_unstable_by(|x, y| x.0.total_cmp(&y.0));
+        for (gap, k) in gaps {
+            // Bounds carry rounding; only skip what they clear by a margin.
+            if gap - 1e-9 >= best.min(cutoff) {
+                break;
+            }
+            let g = &groups[k];
+            for w in outline[g.first..=g.last].windows(2) {
+                let c = V3::new(w[0][0], w[0][1], 0.0);
+                let d = V3::new(w[1][0], w[1][1], 0.0);
+                best = best.min(segment_segment_distance(al, bl, &c, &d));
+            }
+        }
+        best
+    }
+
     fn leaf_contains(&self, x: f64, y: f64) -> bool {
         match &self.kind {
             SolidKind::Leaf {
@@ -556,21 +697,77 @@ impl Solid {
     }
 
     /// Like [`Solid::segment_distance`], but only exact up to `limit`: when the
-    /// distance exceeds `limit` it may return any value above `limit` (cheap bounds
-    /// first: bounding sphere, and for a leaf its plane).
+    /// distance exceeds `limit` it may return any value above `limit`. Cheap lower
+    /// bounds come first (bounding sphere of `bound`; the shape's own box in its local
+    /// frame; for a leaf its plane and blade rectangle; for a cylinder its enclosing
+    /// capsule); a shape is measured exactly only when no bound rules it out, so the
+    /// result within `limit` is that of `segment_distance`.
     pub fn segment_distance_within(&self, a: &V3, b: &V3, limit: f64, bound: &Aabb) -> f64 {
+        self.segment_distance_pruned(a, b, limit, limit, bound)
+    }
+
+    /// [`Solid::segment_distance_within`] with the bounding-sphere test of `bound` at
+    /// `box_limit` and the shape's own bounds at `limit ≤ box_limit`. (A leaf's `bound`
+    /// is the box of its sampled outline, which the exact blade can overhang by a few
+    /// millimetres: only the tests on the exact shape may use the tighter limit, so the
+    /// result is exactly that of `segment_distance_within(.., box_limit, ..)` wherever it
+    /// is at most `limit`.)
+    pub(crate) fn segment_distance_pruned(
+        &self,
+        a: &V3,
+        b: &V3,
+        box_limit: f64,
+        limit: f64,
+        bound: &Aabb,
+    ) -> f64 {
         let c = bound.center();
         let r = 0.5 * (bound.max - bound.min).norm();
         let lower = point_segment_distance(&c, a, b) - r;
-        if lower > limit {
+        if lower > box_limit {
             return lower;
         }
-        if let SolidKind::Leaf { base, rot, .. } = &self.kind {
-            let za = rot.column(2).dot(&(a - base));
-            let zb = rot.column(2).dot(&(b - base));
-            if za * zb > 0.0 && za.abs().min(zb.abs()) > limit {
-                return za.abs().min(zb.abs());
+        // Bounds are only trusted when they clear `limit` by more than rounding.
+        let cull = limit + 1e-9;
+        let lower = match &self.kind {
+            SolidKind::Ellipsoid {
+                center, rot, radii, ..
+            } => local_box_gap(
+                &rot.tr_mul(&(a - center)),
+                &rot.tr_mul(&(b - center)),
+                &-radii,
+                radii,
+            ),
+            SolidKind::Cuboid { center, rot, half } => local_box_gap(
+                &rot.tr_mul(&(a - center)),
+                &rot.tr_mul(&(b - center)),
+                &-half,
+                half,
+            ),
+            SolidKind::Cylinder {
+                a: ca,
+                b: cb,
+                radius,
+            } => segment_segment_distance(a, b, ca, cb) - radius,
+            SolidKind::Leaf {
+                base, rot, rect, ..
+            } => {
+                let za = rot.column(2).dot(&(a - base));
+                let zb = rot.column(2).dot(&(b - base));
+                if za * zb > 0.0 && za.abs().min(zb.abs()) > limit {
+                    return za.abs().min(zb.abs());
+                }
+                let al = rot.tr_mul(&(a - base));
+                let bl = rot.tr_mul(&(b - base));
+                let gap = local_box_gap(&al, &bl, &rect[0], &rect[1]);
+                if gap > cull {
+                    return gap;
+                }
+                return self.leaf_segment_distance(&al, &bl, cull);
             }
+            SolidKind::Capsule { .. } => f64::NEG_INFINITY,
+        };
+        if lower > cull {
+            return lower;
         }
         self.segment_distance(a, b)
     }
@@ -584,32 +781,11 @@ impl Solid {
                 b: cb,
                 radius,
             } => segment_segment_distance(a, b, ca, cb) - radius,
-            SolidKind::Leaf {
-                base, rot, outline, ..
-            } => {
-                let al = rot.tr_mul(&(a - base));
-                let bl = rot.tr_mul(&(b - base));
-                // Crossing the blade plane inside the outline.
-                if al.z * bl.z <= 0.0 && (al.z - bl.z).abs() > 1e-15 {
-                    let t = al.z / (al.z - bl.z);
-                    let p = al + (bl - al) * t;
-                    if self.leaf_contains(p.x, p.y) {
-                        return 0.0;
-                    }
-                }
-                let mut best = f64::INFINITY;
-                for p in [al, bl] {
-                    if self.leaf_contains(p.x, p.y) {
-                        best = best.min(p.z.abs());
-                    }
-                }
-                for w in outline.windows(2) {
-                    let c = V3::new(w[0][0], w[0][1], 0.0);
-                    let d = V3::new(w[1][0], w[1][1], 0.0);
-                    best = best.min(segment_segment_distance(&al, &bl, &c, &d));
-                }
-                best
-            }
+            SolidKind::Leaf { base, rot, .. } => self.leaf_segment_distance(
+                &rot.tr_mul(&(a - base)),
+                &rot.tr_mul(&(b - base)),
+                f64::INFINITY,
+            ),
             _ => {
                 // Convex shape: the signed distance along the segment is convex in t.
                 let f = |t: f64| self.point_distance(&(a + (b - a) * t));
@@ -617,6 +793,24 @@ impl Solid {
             }
         }
     }
+}
+
+/// Lower bound on the distance from the segment `a`–`b` to any point of the box
+/// `lo..hi` (same frame): per axis, the gap both endpoints leave on the same side.
+#[inline]
+fn local_box_gap(a: &V3, b: &V3, lo: &V3, hi: &V3) -> f64 {
+    let mut sq = 0.0;
+    for i in 0..3 {
+        let g = if a[i] < lo[i] && b[i] < lo[i] {
+            lo[i] - a[i].max(b[i])
+        } else if a[i] > hi[i] && b[i] > hi[i] {
+            a[i].min(b[i]) - hi[i]
+        } else {
+            0.0
+        };
+        sq += g * g;
+    }
+    sq.sqrt()
 }
 
 /// Minimum of a convex function on `[0, 1]`, to a resolution of ~0.1 mm over `length`.

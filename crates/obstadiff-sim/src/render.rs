@@ -22,7 +22,7 @@ use obstadiff_core::frame::{BBox, DepthImage, IndexMap, RgbImage, label};
 use rayon::prelude::*;
 
 use crate::camera::{DepthSensor, Intrinsics};
-use crate::geometry::{Hit, V3};
+use crate::geometry::{Hit, V3, fract};
 use crate::noise;
 use crate::scene::{Illumination, Texture};
 use crate::world::World;
@@ -70,6 +70,7 @@ pub fn render(
         .enumerate()
         .for_each(|(j, ((rgb_row, depth_row), seg_row))| {
             let mut z_row = vec![0.0f64; w];
+            let mut cache = noise::NoiseCache::default();
             for i in 0..w {
                 let dc = V3::new(
                     (i as f64 + 0.5 - intr.cx) / intr.fx,
@@ -89,6 +90,7 @@ pub fn render(
                             &p,
                             &hit,
                             &d,
+                            &mut cache,
                         );
                         let thin = world.thin_radius(id);
                         let dropped = thin > 0.0
@@ -121,22 +123,30 @@ pub fn render(
 
 const TILE: u32 = 16;
 
-/// A primitive's footprint on the screen: pixel rectangle (inclusive) and the distance
-/// from the camera to its box.
+/// Screen-space slack around a primitive's projected oriented box, pixels (covers the
+/// rounding of projection and ray tests many times over).
+const COVER_SLACK_PX: f64 = 0.5;
+/// Oriented boxes are clipped at this depth in front of the camera, metres.
+const CLIP_Z: f64 = 1e-4;
+
+/// A primitive in one tile's candidate list: its distance from the camera (the sort
+/// key) and, per pixel row of the tile, the columns its projection may cover.
 #[derive(Clone, Copy, Debug)]
-struct Footprint {
+struct Candidate {
     near: f64,
     id: u32,
-    u0: u32,
-    v0: u32,
-    u1: u32,
-    v1: u32,
+    rows: [u16; TILE as usize],
 }
 
-/// Per-tile candidate lists, each sorted by `near`.
+/// Per-tile candidate lists, each sorted by `near` (then id).
+///
+/// A primitive enters the tiles its box's screen rectangle covers, as before the
+/// coverage masks existed; the masks only drop pixels that its oriented box's projection
+/// misses by more than [`COVER_SLACK_PX`], whose rays cannot hit it. The primitives a
+/// ray tests, their order and so every pixel are unchanged; only misses are skipped.
 struct Tiles {
     cols: u32,
-    lists: Vec<Vec<Footprint>>,
+    lists: Vec<Vec<Candidate>>,
 }
 
 impl Tiles {
@@ -146,6 +156,11 @@ impl Tiles {
         let mut lists = vec![Vec::new(); (cols * rows) as usize];
         let inv = camera.inverse();
         let (w, h) = (intr.width, intr.height);
+        // A point nearer than this to the camera that a pixel's ray reaches has z ≥ CLIP_Z.
+        let clip_near = CLIP_Z
+            * (1.0 + (f64::from(w) / intr.fx).powi(2) + (f64::from(h) / intr.fy).powi(2)).sqrt()
+            * 2.0;
+        let mut spans = Vec::new();
         for id in 0..world.len() {
             let b = world.aabb(id);
             let mut zmin = f64::INFINITY;
@@ -189,17 +204,46 @@ impl Tiles {
             };
             let c = camera.position;
             let near = (c - c.sup(&b.min).inf(&b.max)).norm();
-            let f = Footprint {
-                near,
-                id: id as u32,
-                u0,
-                v0,
-                u1,
-                v1,
-            };
+            // Column span [first, last] of each pixel row v0..=v1 (empty: first > last).
+            spans.clear();
+            let full = (u0 as i64, u1 as i64);
+            // Distance to the oriented box (the primitive's own box may not hold all of a
+            // leaf's teeth).
+            let (oc, axes, half) = world.solid(id).oriented_box();
+            let local = axes.tr_mul(&(c - oc));
+            let box_near = (local - local.sup(&-half).inf(&half)).norm();
+            if box_near > clip_near {
+                match projected_hull(world, id, &inv, intr) {
+                    Some(hull) => row_spans(&hull, v0, v1, full, &mut spans),
+                    None => continue, // No part in front of the camera.
+                }
+            } else {
+                spans.extend((v0..=v1).map(|_| full));
+            }
             for ty in v0 / TILE..=v1 / TILE {
                 for tx in u0 / TILE..=u1 / TILE {
-                    lists[(ty * cols + tx) as usize].push(f);
+                    let mut c = Candidate {
+                        near,
+                        id: id as u32,
+                        rows: [0; TILE as usize],
+                    };
+                    let x0 = i64::from(tx * TILE);
+                    let mut any = 0u16;
+                    for (r, row) in c.rows.iter_mut().enumerate() {
+                        let v = ty * TILE + r as u32;
+                        if v < v0 || v > v1 {
+                            continue;
+                        }
+                        let (a, z) = spans[(v - v0) as usize];
+                        let (a, z) = ((a - x0).max(0), (z - x0).min(i64::from(TILE) - 1));
+                        if a <= z {
+                            *row = (((1u32 << (z - a + 1)) - 1) << a) as u16;
+                            any |= *row;
+                        }
+                    }
+                    if any != 0 {
+                        lists[(ty * cols + tx) as usize].push(c);
+                    }
                 }
             }
         }
@@ -213,13 +257,14 @@ impl Tiles {
     #[inline]
     fn cast(&self, world: &World, o: &V3, d: &V3, i: u32, j: u32) -> Option<(usize, Hit)> {
         let list = &self.lists[((j / TILE) * self.cols + i / TILE) as usize];
+        let (row, bit) = ((j % TILE) as usize, 1u16 << (i % TILE));
         let mut best: Option<(usize, Hit)> = None;
         let mut t_best = FAR;
         for f in list {
             if f.near >= t_best {
                 break;
             }
-            if i < f.u0 || i > f.u1 || j < f.v0 || j > f.v1 {
+            if f.rows[row] & bit == 0 {
                 continue;
             }
             let id = f.id as usize;
@@ -230,6 +275,123 @@ impl Tiles {
         }
         best
     }
+}
+
+/// Convex hull (counter-clockwise, in pixel coordinates) of the projection of the part
+/// of primitive `id`'s oriented box at depth ≥ [`CLIP_Z`]; `None` if there is none.
+fn projected_hull(
+    world: &World,
+    id: usize,
+    inv: &Pose,
+    intr: &Intrinsics,
+) -> Option<Vec<[f64; 2]>> {
+    let (center, axes, half) = world.solid(id).oriented_box();
+    let corners: [V3; 8] = std::array::from_fn(|k| {
+        let s = |bit: usize| if k & bit == 0 { -1.0 } else { 1.0 };
+        let p = center + axes * V3::new(s(1) * half.x, s(2) * half.y, s(4) * half.z);
+        inv.rotation * p + inv.position
+    });
+    let project = |p: &V3| [intr.fx * p.x / p.z + intr.cx, intr.fy * p.y / p.z + intr.cy];
+    let mut pts: Vec<[f64; 2]> = Vec::with_capacity(20);
+    for p in &corners {
+        if p.z >= CLIP_Z {
+            pts.push(project(p));
+        }
+    }
+    // Box edges join corners that differ in one bit; add their crossings of z = CLIP_Z.
+    for a in 0..8 {
+        for bit in [1, 2, 4] {
+            let b = a | bit;
+            if b == a {
+                continue;
+            }
+            let (pa, pb) = (&corners[a], &corners[b]);
+            if (pa.z < CLIP_Z) != (pb.z < CLIP_Z) {
+                let t = (CLIP_Z - pa.z) / (pb.z - pa.z);
+                let mut p = pa + (pb - pa) * t;
+                p.z = CLIP_Z;
+                pts.push(project(&p));
+            }
+        }
+    }
+    if pts.is_empty() {
+        return None;
+    }
+    Some(convex_hull(pts))
+}
+
+/// Andrew's monotone chain; counter-clockwise, without repeated points.
+fn convex_hull(mut pts: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts;
+    }
+    let cross = |o: &[f64; 2], a: &[f64; 2], b: &[f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * pts.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
+            Box::new(pts.iter())
+        } else {
+            Box::new(pts.iter().rev())
+        };
+        for p in iter {
+            while hull.len() >= start + 2
+                && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(*p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// Column spans of the pixel rows `v0..=v1` that the convex polygon `hull` may cover:
+/// per row, the columns whose pixel squares (widened by [`COVER_SLACK_PX`]) meet the
+/// polygon within the row (also widened), clamped to `cols`; empty when first > last.
+fn row_spans(hull: &[[f64; 2]], v0: u32, v1: u32, cols: (i64, i64), out: &mut Vec<(i64, i64)>) {
+    let rows = (v1 - v0 + 1) as usize;
+    let mut x = vec![(f64::INFINITY, f64::NEG_INFINITY); rows];
+    let n = hull.len();
+    for k in 0..n {
+        let (p, q) = (hull[k], hull[(k + 1) % n]);
+        let (lo, hi) = (p[1].min(q[1]), p[1].max(q[1]));
+        // Rows whose widened strip [v − s, v + 1 + s] meets the edge's y range.
+        let first = (lo - 1.0 - COVER_SLACK_PX).ceil().max(f64::from(v0));
+        let last = (hi + COVER_SLACK_PX).floor().min(f64::from(v1));
+        if first > last {
+            continue;
+        }
+        let flat = (q[1] - p[1]).abs() < 1e-12;
+        let at = |y: f64| p[0] + (q[0] - p[0]) * ((y - p[1]) / (q[1] - p[1]));
+        for v in first as u32..=last as u32 {
+            let (y0, y1) = (
+                f64::from(v) - COVER_SLACK_PX,
+                f64::from(v) + 1.0 + COVER_SLACK_PX,
+            );
+            let (a, b) = if flat {
+                (p[0], q[0])
+            } else {
+                (at(lo.max(y0)), at(hi.min(y1)))
+            };
+            let e = &mut x[(v - v0) as usize];
+            e.0 = e.0.min(a.min(b));
+            e.1 = e.1.max(a.max(b));
+        }
+    }
+    out.extend(x.iter().map(|&(xmin, xmax)| {
+        if xmin > xmax {
+            return (1, 0);
+        }
+        let first = (xmin - COVER_SLACK_PX - 1.0).floor().clamp(-1.0, 1e9) as i64;
+        let last = (xmax + COVER_SLACK_PX).floor().clamp(-1.0, 1e9) as i64;
+        (first.max(cols.0), last.min(cols.1))
+    }));
 }
 
 /// Applies the stereo shadow, range limits, noise and millimetre quantisation to one row.
@@ -310,20 +472,29 @@ impl Light {
         std::array::from_fn(|k| encode(SKY[k] * (0.5 + 0.5 * self.tint[k]) * self.exposure * 1.2))
     }
 
-    fn shade(&self, base: &[f32; 3], texture: &Texture, p: &V3, hit: &Hit, ray: &V3) -> [u8; 3] {
+    fn shade(
+        &self,
+        base: &[f32; 3],
+        texture: &Texture,
+        p: &V3,
+        hit: &Hit,
+        ray: &V3,
+        cache: &mut noise::NoiseCache,
+    ) -> [u8; 3] {
         let tex = match *texture {
             Texture::Plain => 1.0,
             Texture::Mottled { scale, amount } => {
                 let s = f64::from(scale);
                 1.0 + f64::from(amount)
-                    * (2.0 * noise::value_noise(p.x * s, p.y * s, p.z * s) - 1.0)
+                    * (2.0 * noise::value_noise(p.x * s, p.y * s, p.z * s, cache) - 1.0)
             }
             Texture::Veined { amount } => {
                 let [s, y] = hit.surface;
                 let a = f64::from(amount);
                 let midrib = (1.0 - (y.abs() / 0.07)).max(0.0);
-                let lateral = ((s * 9.0 - y.abs() * 1.2).fract() - 0.5).abs() < 0.06;
-                let mottle = 2.0 * noise::value_noise(p.x * 90.0, p.y * 90.0, p.z * 90.0) - 1.0;
+                let lateral = (fract(s * 9.0 - y.abs() * 1.2) - 0.5).abs() < 0.06;
+                let mottle =
+                    2.0 * noise::value_noise(p.x * 90.0, p.y * 90.0, p.z * 90.0, cache) - 1.0;
                 1.0 + a * (0.8 * midrib + if lateral { 0.35 } else { 0.0 }) + 0.1 * mottle
                     - 0.25 * a * y.abs()
             }

@@ -128,7 +128,26 @@ impl World {
         reach: f64,
         mut f: impl FnMut(usize, f64),
     ) {
+        self.capsule_distances_below(a, b, radius, reach, |id, d| {
+            f(id, d);
+            reach
+        });
+    }
+
+    /// Like [`World::capsule_distances`], but `f` returns a cutoff (≤ `reach`): later
+    /// primitives farther than the smallest cutoff returned so far are skipped without
+    /// their exact distance. Visiting order and the distances reported are those of
+    /// `capsule_distances`; only primitives beyond the cutoff go unreported.
+    pub(crate) fn capsule_distances_below(
+        &self,
+        a: &V3,
+        b: &V3,
+        radius: f64,
+        reach: f64,
+        mut f: impl FnMut(usize, f64) -> f64,
+    ) {
         let query = Aabb::around_points(&[*a, *b], radius + reach);
+        let mut cutoff = reach;
         for (bvh, ids) in [
             (&self.small, &self.small_ids),
             (&self.large, &self.large_ids),
@@ -138,11 +157,15 @@ impl World {
                 if self.scene.primitives[id].role == Role::Target {
                     return;
                 }
-                let d =
-                    self.solids[id].segment_distance_within(a, b, radius + reach, &self.boxes[id])
-                        - radius;
-                if d <= reach {
-                    f(id, d);
+                let d = self.solids[id].segment_distance_pruned(
+                    a,
+                    b,
+                    radius + reach,
+                    radius + cutoff,
+                    &self.boxes[id],
+                ) - radius;
+                if d <= cutoff {
+                    cutoff = cutoff.min(f(id, d));
                 }
             });
         }
