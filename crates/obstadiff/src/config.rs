@@ -8,6 +8,7 @@ use anyhow::ensure;
 use anyhow::{Context, Result};
 use obstadiff_core::switching::ReplayMode;
 use obstadiff_core::{SwitchParams, TargetStateParams, TobParams};
+use obstadiff_policy::act::{ActConfig, ActTrainConfig};
 use obstadiff_policy::{PolicyConfig, TrainConfig};
 use obstadiff_sim::SimConfig;
 use obstadiff_sim::detector::DetectorConfig;
@@ -38,6 +39,11 @@ pub struct Config {
     pub policy: PolicyConfig,
     #[serde(default)]
     pub train: TrainConfig,
+    /// The ACT baselines' network; `obs_height/obs_width` follow `[tob]` like `[policy]`'s.
+    #[serde(default)]
+    pub act: ActConfig,
+    #[serde(default)]
+    pub act_train: ActTrainConfig,
     #[serde(default)]
     pub eval: EvalConfig,
     #[serde(default)]
@@ -139,6 +145,8 @@ impl Config {
         self.detector.validate()?;
         self.policy.validate()?;
         self.train.validate()?;
+        self.act.validate()?;
+        self.act_train.validate()?;
         let c = &self.collect;
         ensure!(
             (1..=obstadiff_sim::trials::TRAIN_CONFIGS).contains(&c.n_configs)
@@ -155,6 +163,15 @@ impl Config {
             "policy.obs_height/obs_width ({}×{}) must equal tob.height/width ({}×{}): the policy reads the TOB tensor",
             self.policy.obs_height,
             self.policy.obs_width,
+            self.tob.height,
+            self.tob.width
+        );
+        ensure!(
+            (self.act.obs_height, self.act.obs_width)
+                == (self.policy.obs_height, self.policy.obs_width),
+            "act.obs_height/obs_width ({}×{}) must equal tob.height/width ({}×{}): every method sees the same frames",
+            self.act.obs_height,
+            self.act.obs_width,
             self.tob.height,
             self.tob.width
         );
@@ -201,8 +218,15 @@ fn derive_policy_input_size(doc: &mut toml::Table) {
         .entry("policy")
         .or_insert_with(|| toml::Value::Table(toml::Table::new()));
     if let Some(p) = policy.as_table_mut() {
-        p.entry("obs_height").or_insert(height);
-        p.entry("obs_width").or_insert(width);
+        p.entry("obs_height").or_insert(height.clone());
+        p.entry("obs_width").or_insert(width.clone());
+    }
+    let act = doc
+        .entry("act")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    if let Some(a) = act.as_table_mut() {
+        a.entry("obs_height").or_insert(height);
+        a.entry("obs_width").or_insert(width);
     }
 }
 

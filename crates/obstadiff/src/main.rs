@@ -13,6 +13,7 @@ mod eval;
 mod npy;
 mod report;
 mod run_dir;
+mod run_policy;
 mod runtime;
 mod scene_view;
 mod training_data;

@@ -9,10 +9,12 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use obstadiff_policy::resnet::ImageInput;
 use obstadiff_policy::train::EpochLog;
 use serde::{Deserialize, Serialize};
 
 use crate::cmd::tob::write_text;
+use crate::config::Config;
 
 /// The learned alignment policies of Table 1.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -26,7 +28,40 @@ pub enum Method {
     ActTob,
 }
 
+/// How a method is trained and run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Family {
+    /// An observation encoder conditioning the 1-D U-Net, DDIM sampling.
+    Diffusion,
+    /// ACT's CVAE transformer.
+    Act,
+}
+
 impl Method {
+    pub fn family(&self) -> Family {
+        match self {
+            Method::ActRgb | Method::ActTob => Family::Act,
+            _ => Family::Diffusion,
+        }
+    }
+
+    /// The image the method sees per frame (§4.1 "Baselines").
+    pub fn image_input(&self) -> ImageInput {
+        match self {
+            Method::DpRgb | Method::ActRgb => ImageInput::Rgb,
+            Method::DpRgbd => ImageInput::Rgbd,
+            Method::Obstadiff | Method::DpTob | Method::ActTob => ImageInput::Tob,
+        }
+    }
+
+    /// The run's config: the preset with this method's input written into it, so that the
+    /// saved `config.toml` says what the run saw.
+    pub fn configure(&self, cfg: &Config) -> Config {
+        let mut cfg = cfg.clone();
+        cfg.act.image_input = self.image_input();
+        cfg
+    }
+
     pub fn name(&self) -> &'static str {
         match self {
             Method::Obstadiff => "obstadiff",

@@ -4,21 +4,27 @@
 //! simulated detector in front of it (seeded per episode), so the policy is trained on
 //! what the robot's detector would have reported — the paper trains on YOLO-World +
 //! MobileSAM output, not on ground truth. End-effector poses and actions are written with
-//! `qw ≥ 0` ([`obstadiff_core::Pose::canonical`]).
+//! `qw ≥ 0` ([`obstadiff_core::Pose::canonical`]). The image each method sees is taken
+//! from the perceived frame by its [`ImageInput`]: the TOB, RGB, or RGB + TOB depth.
 
 use anyhow::{Context, Result};
 use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Detector, Observation};
-use obstadiff_core::tob::Tob;
 use obstadiff_policy::TrainingSet;
 use obstadiff_policy::data::quantize;
+use obstadiff_policy::resnet::ImageInput;
 use obstadiff_sim::detector::SimDetector;
 
 use crate::config::Config;
 use crate::runtime::Perception;
 
-/// Builds the training set of every demonstration in `dataset`.
-pub fn training_set(cfg: &Config, dataset: &Dataset, seed: u64) -> Result<TrainingSet> {
+/// Builds the training set of every demonstration in `dataset`, images as `input`.
+pub fn training_set(
+    cfg: &Config,
+    dataset: &Dataset,
+    seed: u64,
+    input: ImageInput,
+) -> Result<TrainingSet> {
     let n = dataset.n_episodes();
     anyhow::ensure!(
         n > 0,
@@ -32,8 +38,10 @@ pub fn training_set(cfg: &Config, dataset: &Dataset, seed: u64) -> Result<Traini
         cfg.target_state.clone(),
         cfg.depth.hole_fill_max_age,
     );
-    // TOBs go straight into the set's byte storage (see `obstadiff_policy::data`).
-    let (mut tobs, mut ee_poses, mut actions) = (Vec::new(), Vec::new(), Vec::new());
+    // Images go straight into the set's byte storage (see `obstadiff_policy::data`).
+    let (h, w) = (cfg.tob.height as usize, cfg.tob.width as usize);
+    let (mut images, mut pixels) = (Vec::new(), Vec::new());
+    let (mut ee_poses, mut actions) = (Vec::new(), Vec::new());
     let mut start = 0usize;
     for (ep, &end) in ends.iter().enumerate() {
         perception.reset();
@@ -51,17 +59,19 @@ pub fn training_set(cfg: &Config, dataset: &Dataset, seed: u64) -> Result<Traini
             let perceived = perception
                 .process(&obs, &dets)
                 .with_context(|| format!("episode {ep}, frame {i}"))?;
-            tobs.extend(perceived.frame.tob.data.iter().map(|&v| quantize(v)));
+            pixels.clear();
+            input.append_pixels(&perceived.frame, h, w, &mut pixels)?;
+            images.extend(pixels.iter().map(|&v| quantize(v)));
             ee_poses.push(obs.ee_pose.canonical().to_vec7_f32());
             actions.push(frames.action(i)?.canonical().to_vec7_f32());
         }
         start = end as usize;
     }
     Ok(TrainingSet::from_images(
-        Tob::CHANNELS,
-        cfg.tob.height as usize,
-        cfg.tob.width as usize,
-        tobs,
+        input.channels(),
+        h,
+        w,
+        images,
         ee_poses,
         actions,
         ends,

@@ -4,10 +4,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use obstadiff_core::dataset::Dataset;
+use obstadiff_policy::act::train_act;
 
 use crate::charts::{Curve, line_chart};
 use crate::config::Config;
-use crate::run_dir::{Method, RunDir, RunInfo};
+use crate::run_dir::{Family, Method, RunDir, RunInfo};
 use crate::training_data::training_set;
 
 #[derive(Debug, clap::Args)]
@@ -50,9 +51,9 @@ pub fn train_run(
     run: &RunDir,
     resume: bool,
 ) -> Result<()> {
-    if method != Method::Obstadiff {
+    if matches!(method, Method::DpRgb | Method::DpRgbd | Method::DpTob) {
         bail!(
-            "method {} is not built yet; only obstadiff trains so far",
+            "method {} is not built yet: the ResNet encoder does not drive the trainer so far",
             method.name()
         );
     }
@@ -61,6 +62,7 @@ pub fn train_run(
     let dataset = Dataset::open(&data)?;
     std::fs::create_dir_all(&run.root)
         .with_context(|| format!("{}: cannot create", run.root.display()))?;
+    let cfg = &method.configure(cfg);
     cfg.save(&run.config_path())?;
     run.save_info(&RunInfo {
         method,
@@ -74,9 +76,12 @@ pub fn train_run(
         cfg.tob.width,
         cfg.tob.height
     );
-    let set = training_set(cfg, &dataset, cfg.train.seed)?;
-    let report =
-        obstadiff_policy::train(&set, &cfg.policy, &cfg.train, &run.checkpoints(), resume)?;
+    let set = training_set(cfg, &dataset, cfg.train.seed, method.image_input())?;
+    let out = run.checkpoints();
+    let report = match method.family() {
+        Family::Diffusion => obstadiff_policy::train(&set, &cfg.policy, &cfg.train, &out, resume)?,
+        Family::Act => train_act(&set, &cfg.act, &cfg.act_train, &out, resume)?,
+    };
     let last = report.log.last();
     println!(
         "trained {} for {} epochs{}: best validation loss {:.5}; checkpoint {}",
