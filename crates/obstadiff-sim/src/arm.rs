@@ -86,8 +86,18 @@ const JOINTS: [JointRow; DOF] = [
     ),
 ];
 
-/// Sawyer's "neutral" joint configuration (intera SDK), the seed of the home IK.
-const NEUTRAL: Joints = [0.0, -1.18, 0.0, 2.18, 0.0, 0.57, 3.3161];
+/// Seed of the home configuration: which of the home pose's IK solutions the arm starts
+/// in. The tool pose alone leaves the branch (shoulder, elbow, wrist flips) and the
+/// elbow's swivel open, and the branch decides what the arm can reach without jumping
+/// through a joint limit. The former home, the solution nearest to intera's "neutral"
+/// configuration `[0, −1.18, 0, 2.18, 0, 0.57, 3.3161]` that keeps the arm behind the
+/// aisle, has j0 and j1 near their limits and reaches only 519 of the 880 bottleneck
+/// candidates of 10 training scenes along straight tool paths. This seed was
+/// chosen, among the distinct solutions from 400 random seeds whose joints all stay behind
+/// x = 0.40 m (the aisle) and clear of their limits, as the one reaching the most
+/// (877/880); `cargo run --release -p obstadiff-sim --example home_reach` reproduces the
+/// search. Joint margins to the limits ≥ 0.68 rad.
+const HOME_SEED: Joints = [0.31, 0.67, 1.72, -2.36, 0.57, 2.02, 0.5];
 
 /// Home pose of the tool tip: 0.36 m in front of the base, 0.16 m up, pointing forward
 /// and 10° down at the plants, tool x (the camera's image "down") towards the floor.
@@ -242,41 +252,15 @@ impl Sawyer {
             lower: JOINTS.map(|j| j.2),
             upper: JOINTS.map(|j| j.3),
             velocity: JOINTS.map(|j| j.4),
-            home: NEUTRAL,
+            home: HOME_SEED,
         };
-        // Home: of the IK solutions of the home pose from neutral and from fixed random
-        // seeds, the one nearest to neutral that keeps every joint behind x = 0.40 m (the
-        // plants start at 0.48 m) and 0.3 rad away from its limits.
+        // Home: the IK solution of the home pose on the branch of [`HOME_SEED`].
         let params = IkParams {
             restarts: 0,
             ..IkParams::default()
         };
-        let mut rng = ChaCha8Rng::seed_from_u64(0x40e);
-        let mut best = f64::INFINITY;
-        for k in 0..96 {
-            let seed: Joints = if k == 0 {
-                NEUTRAL
-            } else {
-                std::array::from_fn(|i| rng.random_range(s.lower[i]..s.upper[i]))
-            };
-            if let Ok(q) = s.ik(&home_pose(), &seed, &params)
-                && !s.at_limit(&q)
-            {
-                let f = s.fk(&q);
-                let reach = f.joint_origin.iter().map(|p| p.x).fold(f64::MIN, f64::max);
-                let margin = (0..DOF)
-                    .map(|i| (q[i] - s.lower[i]).min(s.upper[i] - q[i]))
-                    .fold(f64::MAX, f64::min);
-                let from_neutral: f64 = (0..DOF).map(|i| (q[i] - NEUTRAL[i]).powi(2)).sum();
-                // Behind the aisle, away from the limits, otherwise as close to neutral as can be.
-                let score = from_neutral.sqrt()
-                    + if reach > 0.40 { 100.0 } else { 0.0 }
-                    + if margin < 0.3 { 10.0 } else { 0.0 };
-                if score < best {
-                    best = score;
-                    s.home = q;
-                }
-            }
+        if let Ok(q) = s.ik(&home_pose(), &HOME_SEED, &params) {
+            s.home = q;
         }
         s
     }
@@ -440,6 +424,8 @@ mod tests {
         assert!(p.distance(&home_pose()) < 1e-3);
         assert!(p.angle_to(&home_pose()) < 1e-2);
         assert!(!s.at_limit(&s.home()));
+        // Every joint behind the aisle in front of the plants.
+        assert!(s.fk(&s.home()).joint_origin.iter().all(|o| o.x <= 0.40));
         // The camera looks forward and down towards the bench.
         let cam = s.camera_pose(&s.home());
         let view = cam.rotation * V3::z();

@@ -19,19 +19,29 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use obstadiff_core::dataset::{DatasetHeader, DatasetWriter, Manifest, Resolution};
 use obstadiff_sim::expert::{
-    Demo, DemoParams, ExpertError, alignment_demo, interaction_demo, replay_scene_index,
+    Bottleneck, Demo, DemoParams, ExpertError, alignment_demo, bottleneck, interaction_demo,
+    replay_scene_index,
 };
 use obstadiff_sim::trials::Trial;
-use obstadiff_sim::{SimConfig, training_trial};
+use obstadiff_sim::{Sawyer, SimConfig, World, training_trial};
+use rayon::prelude::*;
 use serde_json::json;
 
 use crate::config::{CollectConfig, Config};
 
-/// One episode to record.
+/// One episode to record, with its scene's bottleneck.
 #[derive(Clone, Copy, Debug)]
 enum Job {
-    Alignment { episode: usize, trial: Trial },
-    Interaction { entry: usize, trial: Trial },
+    Alignment {
+        episode: usize,
+        trial: Trial,
+        bottleneck: Bottleneck,
+    },
+    Interaction {
+        entry: usize,
+        trial: Trial,
+        bottleneck: Bottleneck,
+    },
 }
 
 const REPLAY_SEED: u64 = 0x4e70_1a7e;
@@ -45,14 +55,27 @@ fn splitmix(x: u64) -> u64 {
 
 impl Job {
     fn run(&self, sim: &SimConfig, c: &CollectConfig, p: &DemoParams) -> Result<Demo, ExpertError> {
-        match *self {
-            Job::Alignment { episode, trial } => {
-                alignment_demo(sim, &trial, splitmix(c.seed ^ splitmix(episode as u64)), p)
-            }
-            Job::Interaction { entry, trial } => interaction_demo(
+        match self {
+            Job::Alignment {
+                episode,
+                trial,
+                bottleneck,
+            } => alignment_demo(
                 sim,
-                &trial,
-                splitmix(c.seed ^ REPLAY_SEED ^ splitmix(entry as u64)),
+                trial,
+                bottleneck,
+                splitmix(c.seed ^ splitmix(*episode as u64)),
+                p,
+            ),
+            Job::Interaction {
+                entry,
+                trial,
+                bottleneck,
+            } => interaction_demo(
+                sim,
+                trial,
+                bottleneck,
+                splitmix(c.seed ^ REPLAY_SEED ^ splitmix(*entry as u64)),
                 p,
             ),
         }
@@ -75,28 +98,70 @@ pub fn sim_config(cfg: &Config) -> SimConfig {
     sim
 }
 
-/// Every alignment and interaction job of the collection, in dataset order.
-fn jobs(cfg: &Config) -> Result<(Vec<Job>, Vec<Job>)> {
+/// The collection's plan: alignment and interaction jobs in dataset order, and the
+/// training scenes left out because they have no bottleneck pose.
+struct Plan {
+    align: Vec<Job>,
+    inter: Vec<Job>,
+    skipped: Vec<Trial>,
+}
+
+/// Every alignment and interaction job of the collection, in dataset order. A training
+/// scene without a bottleneck pose (see `obstadiff_sim::expert::bottleneck`) has no
+/// demonstration to record and is left out; the replay entries are spread over the scenes
+/// that have one. The bottleneck is a function of the scene, so the plan (and a resumed
+/// collection's check against it) is the same on every run.
+fn plan(cfg: &Config) -> Result<Plan> {
     let c = &cfg.collect;
     let seed = cfg.sim.greenhouse_seed;
-    let mut align = Vec::new();
+    let mut scenes = Vec::new();
     for config in 0..c.n_configs {
         for index in 0..c.poses_per_config {
-            let trial = training_trial(config, index, seed)?;
-            align.push(Job::Alignment {
+            scenes.push(training_trial(config, index, seed)?);
+        }
+    }
+    let arm = Sawyer::new();
+    let found: Vec<(Trial, Option<Bottleneck>)> = scenes
+        .into_par_iter()
+        .map(|t| {
+            let b = bottleneck(&World::new(t.scene()), &arm);
+            (t, b)
+        })
+        .collect();
+    let mut align = Vec::new();
+    let mut skipped = Vec::new();
+    for (trial, b) in found {
+        match b {
+            Some(bottleneck) => align.push(Job::Alignment {
                 episode: align.len(),
                 trial,
+                bottleneck,
+            }),
+            None => skipped.push(trial),
+        }
+    }
+    let mut inter = Vec::new();
+    for entry in 0..c.n_replay {
+        if align.is_empty() {
+            break;
+        }
+        let j = replay_scene_index(entry, c.n_replay, align.len());
+        if let Job::Alignment {
+            trial, bottleneck, ..
+        } = align[j]
+        {
+            inter.push(Job::Interaction {
+                entry,
+                trial,
+                bottleneck,
             });
         }
     }
-    let total = align.len();
-    let mut inter = Vec::new();
-    for entry in 0..c.n_replay {
-        let j = replay_scene_index(entry, c.n_replay, total);
-        let trial = training_trial(j / c.poses_per_config, j % c.poses_per_config, seed)?;
-        inter.push(Job::Interaction { entry, trial });
-    }
-    Ok((align, inter))
+    Ok(Plan {
+        align,
+        inter,
+        skipped,
+    })
 }
 
 /// The committed episodes must be the ones this configuration would record first.
@@ -127,6 +192,8 @@ pub struct CollectSummary {
     /// Recorded by this run.
     pub new_episodes: u64,
     pub new_replay: u64,
+    /// Training scenes left out for want of a bottleneck pose.
+    pub skipped_scenes: u64,
 }
 
 /// Runs (or resumes) the collection into `out`. `stop_after` limits how many new
@@ -147,7 +214,11 @@ pub fn collect(
         },
     };
     let mut writer = DatasetWriter::create_or_resume(out, header)?;
-    let (align, inter) = jobs(cfg)?;
+    let Plan {
+        align,
+        inter,
+        skipped,
+    } = plan(cfg)?;
     check_committed(writer.manifest(), &align, &inter, out)?;
     let counts = writer.manifest().counts;
     let todo: Vec<Job> = align[counts.episodes as usize..]
@@ -167,6 +238,14 @@ pub fn collect(
         )
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
+    if !skipped.is_empty() {
+        let ids: Vec<String> = skipped.iter().map(|t| t.id.to_string()).collect();
+        bar.println(format!(
+            "{} training scenes have no bottleneck pose and are left out: {}",
+            skipped.len(),
+            ids.join(", ")
+        ));
+    }
     if counts.episodes + counts.replay_entries > 0 {
         bar.println(format!(
             "resuming {}: {} episodes and {} replay entries already collected",
@@ -184,6 +263,7 @@ pub fn collect(
         resumed_replay: counts.replay_entries,
         new_episodes: 0,
         new_replay: 0,
+        skipped_scenes: skipped.len() as u64,
     };
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
@@ -276,8 +356,7 @@ mod tests {
     use obstadiff_sim::GreenhouseEnv;
     use obstadiff_sim::scene::SceneSpec;
 
-    /// 1 configuration × 4 poses; no replay entries, since interaction demonstrations do not
-    /// yet succeed reliably (see the demonstrator's ignored test).
+    /// 1 configuration × 4 poses and 2 replay entries, at a tiny image size.
     fn small() -> Config {
         let sets = [
             "sim.image_width=32",
@@ -286,7 +365,7 @@ mod tests {
             "switch.image_height=24.0",
             "collect.n_configs=1",
             "collect.poses_per_config=4",
-            "collect.n_replay=0",
+            "collect.n_replay=2",
         ];
         Config::load("quick", &sets.map(String::from)).unwrap()
     }
@@ -303,9 +382,11 @@ mod tests {
         // A rerun continues where it stopped.
         let second = collect(&cfg, &out, false, None).unwrap();
         assert_eq!((second.resumed_episodes, second.resumed_replay), (3, 0));
-        assert_eq!((second.new_episodes, second.new_replay), (1, 0));
+        let n = 4 - second.skipped_scenes;
+        assert_eq!((second.new_episodes, second.new_replay), (n - 3, 2));
         let ds = Dataset::open(&out).unwrap();
-        assert_eq!((ds.n_episodes(), ds.n_replay_entries()), (4, 0));
+        assert_eq!((ds.n_episodes() as u64, ds.n_replay_entries()), (n, 2));
+        assert!(ds.replay_library().unwrap().len() == 2);
         // A third run has nothing left to do.
         let third = collect(&cfg, &out, false, None).unwrap();
         assert_eq!((third.new_episodes, third.new_replay), (0, 0));

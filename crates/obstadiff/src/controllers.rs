@@ -3,6 +3,11 @@
 //!
 //! - [`Straight`]: a straight line in tool space from wherever the arm is to the scene's
 //!   bottleneck pose at a constant speed (a lower bound that shows the obstacles matter).
+//! - [`Expert`]: the demonstrator's planner run at test time (an upper bound).
+
+mod expert;
+
+pub use expert::Expert;
 
 use obstadiff_core::Pose;
 use obstadiff_core::policy::{ActionChunk, ObsHistory, Policy};

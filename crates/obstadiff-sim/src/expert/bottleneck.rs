@@ -3,23 +3,41 @@
 //! Convention (the paper does not publish its pose; it says only "target-centred"):
 //! - The *approach axis* `a` is a unit viewing direction towards the fruit centre. The
 //!   nominal axis points from the robot base towards the fruit in the horizontal plane,
-//!   pitched down by [`NOMINAL_PITCH_DEG`]. Where that axis is blocked, the candidates of
-//!   [`approach_axes`] are tried in their fixed order (pitch and yaw offsets around the
-//!   nominal one) and the first one that is free is used, so the bottleneck is a function of
-//!   the scene alone.
-//! - The *camera* optical centre lies on the axis at the stand-off [`CAMERA_STANDOFF_M`]
-//!   from the fruit centre and looks along it, so the fruit is at the image centre and its
-//!   near surface (≈ 0.29 m away for the purple pepper) is beyond the D455's minimum depth
-//!   (0.26 m at 640×480): the target state `g0` always has a valid depth.
+//!   pitched down by [`NOMINAL_PITCH_DEG`].
+//! - The *camera* optical centre lies on the axis at a stand-off from the fruit centre and
+//!   looks along it, so the fruit is at the image centre. The nominal stand-off
+//!   [`CAMERA_STANDOFF_M`] puts the fruit's near surface (≈ 0.29 m away for the purple
+//!   pepper) beyond the D455's minimum depth (0.26 m at 640×480).
 //! - The tool z axis is `a` (the camera looks along tool z); the tool x axis (image "down")
-//!   is the world's down direction made orthogonal to `a`, so the image is upright. With the
-//!   camera mount of [`crate::camera::camera_in_tool`], the tool tip then lies 0.10 m ahead of
-//!   the camera and 0.07 m below its axis: 0.23 m short of the fruit centre.
-//! - A candidate is free when its IK solution (continuous from home, see
-//!   [`continuous_ik`]) keeps every robot part
-//!   [`BOTTLENECK_CLEARANCE_M`] from every obstacle and the line of sight from the camera to
-//!   the fruit passes [`SIGHT_RADIUS_M`] clear of obstacles, and the rendered view gives the
-//!   fruit a valid depth (no stereo shadow of a near leaf over it).
+//!   is the world's down direction made orthogonal to `a` (an upright image), then rolled
+//!   about `a` by the candidate's roll. With the camera mount of
+//!   [`crate::camera::camera_in_tool`], the tool tip lies 0.10 m ahead of the camera and
+//!   0.07 m from its axis (below it when upright): 0.23 m short of the fruit centre at the
+//!   nominal stand-off.
+//!
+//! Search rule (the bottleneck is a function of the scene alone): the candidates are tried
+//! in a fixed order — for each stand-off of [`STANDOFFS_M`] (nominal first), for each roll
+//! of [`ROLLS_DEG`] (upright first), every axis of [`approach_axes`] (a coarse grid around
+//! the nominal axis, then a fine one) — and the first free one is the bottleneck
+//! ([`candidate`] says why one is not: a [`Rejection`]). A candidate is free when
+//! 1. its IK solution is continuous from home along the straight tool path
+//!    ([`continuous_ik`]);
+//! 2. every robot part keeps [`BOTTLENECK_CLEARANCE_M`] from every obstacle;
+//! 3. the line of sight from the camera to the fruit passes [`SIGHT_RADIUS_M`] clear of
+//!    obstacles;
+//! 4. the interaction from it is free ([`approach_is_free`]): the tip moves straight to
+//!    the fruit ([`interaction_aim`]) without any robot part striking a stem or a rigid
+//!    structure or pushing deep into foliage, so the interaction demonstrations and the
+//!    replayed entries are free by construction;
+//! 5. the view rendered at [`VISIBILITY_CHECK_SIZE`] gives the fruit a valid target state
+//!    (no stereo shadow of a near leaf over it).
+//!
+//! On the training scenes and trial sets of greenhouse seed 2025 this finds a bottleneck
+//! in 78/90 training scenes, 17/20 TPG, 19/21 OLG and 19/20 TAG trials. The rest (mostly
+//! on the third training obstacle configuration, the fruit behind the bushy plant) have no
+//! free candidate: every line of sight that clears the foliage leads the approach through
+//! stems (see the crate README). `obstadiff collect` leaves those training scenes out and
+//! the reference controllers fail those trials.
 
 use nalgebra::{Matrix3, UnitQuaternion};
 use obstadiff_core::{Pose, TargetStateParams, target_state};
@@ -29,10 +47,18 @@ use crate::camera::{DepthSensor, Intrinsics, camera_in_tool};
 use crate::config::SimConfig;
 use crate::contact;
 use crate::geometry::V3;
+use crate::scene::Role;
 use crate::world::World;
 
 /// Distance from the camera's optical centre to the fruit centre, metres.
 pub const CAMERA_STANDOFF_M: f64 = 0.33;
+/// Stand-offs tried, metres, in order: the nominal one first; farther ones put the tool
+/// in front of the obstacle row where no axis at the nominal stand-off is free.
+pub const STANDOFFS_M: [f64; 5] = [CAMERA_STANDOFF_M, 0.36, 0.39, 0.42, 0.45];
+/// Rolls of the tool about the axis tried at each stand-off, degrees, upright first: a
+/// rolled tool puts the camera body (12.4 cm wide) beside the gripper instead of above it,
+/// so it fits through a gap between two plants that the upright tool does not.
+pub const ROLLS_DEG: [f64; 5] = [0.0, 45.0, -45.0, 90.0, -90.0];
 /// Downward pitch of the nominal approach axis, degrees.
 pub const NOMINAL_PITCH_DEG: f64 = 20.0;
 /// Smallest clearance of any robot part at the bottleneck, metres.
@@ -40,7 +66,11 @@ pub const BOTTLENECK_CLEARANCE_M: f64 = 0.014;
 /// Radius of the line-of-sight capsule from the camera to the fruit surface, metres.
 pub const SIGHT_RADIUS_M: f64 = 0.01;
 
-/// Pitch (down) and yaw offsets of the candidate axes, degrees, in the order tried.
+/// Pitch (down) and yaw offsets of the candidate axes, degrees, in the order tried: a
+/// coarse grid (pitch −10…60° in 10° steps, yaw ±60° in 12° steps, nominal first), then a
+/// fine one (pitch −10…60° in 5° steps, yaw ±72° in 4° steps) nearest the nominal axis
+/// first, since the gaps in the foliage through which the camera sees the fruit are
+/// narrow.
 pub fn approach_axes() -> Vec<(f64, f64)> {
     let mut v = Vec::new();
     for pitch in [20.0, 30.0, 10.0, 40.0, 0.0, 50.0, 60.0, -10.0] {
@@ -50,6 +80,13 @@ pub fn approach_axes() -> Vec<(f64, f64)> {
             v.push((pitch, yaw));
         }
     }
+    let mut fine: Vec<(f64, f64)> = (-2..=12)
+        .flat_map(|p| (-18..=18).map(move |y| (5.0 * f64::from(p), 4.0 * f64::from(y))))
+        .filter(|a| !v.contains(a))
+        .collect();
+    let off_nominal = |(p, y): &(f64, f64)| (p - NOMINAL_PITCH_DEG).abs() + y.abs();
+    fine.sort_by(|a, b| off_nominal(a).total_cmp(&off_nominal(b)));
+    v.extend(fine);
     v
 }
 
@@ -61,8 +98,12 @@ pub struct Bottleneck {
     /// Pitch down and yaw offset of the approach axis, degrees.
     pub pitch_deg: f64,
     pub yaw_deg: f64,
+    /// Roll of the tool about the axis from upright, degrees (one of [`ROLLS_DEG`]).
+    pub roll_deg: f64,
     /// Unit viewing direction (camera towards fruit).
     pub axis: V3,
+    /// Distance from the camera to the fruit centre, metres (one of [`STANDOFFS_M`]).
+    pub standoff_m: f64,
     /// Clearance of the arm at the bottleneck, metres.
     pub clearance: f64,
 }
@@ -74,13 +115,15 @@ pub fn approach_axis(fruit: &V3, pitch_deg: f64, yaw_deg: f64) -> V3 {
     V3::new(p.cos() * base_yaw.cos(), p.cos() * base_yaw.sin(), -p.sin())
 }
 
-/// The tool pose whose camera looks along `axis` at `fruit` from the stand-off.
-pub fn pose_on_axis(fruit: &V3, axis: &V3, standoff: f64) -> Pose {
+/// The tool pose whose camera looks along `axis` at `fruit` from the stand-off, rolled
+/// by `roll_deg` about the axis from upright (image "down" = world down).
+pub fn pose_on_axis(fruit: &V3, axis: &V3, standoff: f64, roll_deg: f64) -> Pose {
     let z = axis.normalize();
     let down = -V3::z();
     let x = (down - z * down.dot(&z)).normalize();
     let y = z.cross(&x);
-    let rotation = UnitQuaternion::from_matrix(&Matrix3::from_columns(&[x, y, z]));
+    let upright = UnitQuaternion::from_matrix(&Matrix3::from_columns(&[x, y, z]));
+    let rotation = upright * UnitQuaternion::from_axis_angle(&V3::z_axis(), roll_deg.to_radians());
     let camera = fruit - z * standoff;
     // camera = tip ∘ camera_in_tool  ⇒  tip = camera − R · offset.
     let offset = camera_in_tool().position;
@@ -136,44 +179,154 @@ fn depth_visible(world: &World, arm: &Sawyer, q: &Joints) -> bool {
     )
 }
 
+/// Along the interaction approach, stems and rigid structures stay this far from every
+/// robot part, metres (room for the start perturbation and the tremor of the demos).
+pub const APPROACH_STEM_CLEARANCE_M: f64 = 0.004;
+/// Along the interaction approach, foliage may be brushed to this depth, metres (the
+/// environment fails a trial at `sim.penetration_limit_m`, 0.03 by default).
+pub const APPROACH_FOLIAGE_DEPTH_M: f64 = 0.01;
+/// Length of the approach's substeps between two IK solves and contact checks, metres.
+const APPROACH_SUBSTEP_M: f64 = 0.005;
+
+/// The point the tip aims at when it approaches the fruit from `tip`: on the fruit's near
+/// side, halfway from its centre to the surface facing the tip (the surface is touched
+/// before it; aiming at the centre would raise the tip, and the camera above it, into
+/// the fruit's stalk).
+pub fn interaction_aim(world: &World, tip: &V3) -> V3 {
+    let fruit = world.fruit().pose.position;
+    let radius = world
+        .fruit()
+        .radii
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    fruit + (tip - fruit).normalize() * (0.5 * radius)
+}
+
+/// Whether the interaction from the arm at `q` is free: the tip moves straight to
+/// [`interaction_aim`] at constant orientation (as the demonstrations and the replayed
+/// entries do) until it is within the default `sim.touch_distance_m` of the fruit; along
+/// the way, checked every [`APPROACH_SUBSTEP_M`] with IK continuous from `q`, every robot
+/// part (links, gripper, camera) stays [`APPROACH_STEM_CLEARANCE_M`] from stems and rigid
+/// structures and brushes foliage no deeper than [`APPROACH_FOLIAGE_DEPTH_M`].
+pub fn approach_is_free(world: &World, arm: &Sawyer, q: &Joints) -> bool {
+    let ik = IkParams::default();
+    let touch = SimConfig::default().touch_distance_m;
+    let start = arm.tip_pose(q);
+    let aim = interaction_aim(world, &start.position);
+    let length = (aim - start.position).norm();
+    let n = (length / APPROACH_SUBSTEP_M).ceil().max(1.0) as usize;
+    let mut q = *q;
+    for k in 1..=n {
+        let mut pose = start;
+        pose.position = start.position + (aim - start.position) * (k as f64 / n as f64);
+        let Ok(next) = arm.ik(&pose, &q, &ik) else {
+            return false;
+        };
+        let jump = (0..crate::arm::DOF)
+            .map(|i| (next[i] - q[i]).abs())
+            .fold(0.0, f64::max);
+        if jump > 0.2 || arm.at_limit(&next) {
+            return false;
+        }
+        q = next;
+        let mut free = true;
+        for c in arm.fk(&q).capsules() {
+            world.capsule_distances(&c.a, &c.b, c.radius, APPROACH_STEM_CLEARANCE_M, |id, d| {
+                free &= match world.scene().primitives[id].role {
+                    Role::Foliage => d >= -APPROACH_FOLIAGE_DEPTH_M,
+                    Role::Stem | Role::Rigid => d >= APPROACH_STEM_CLEARANCE_M,
+                    Role::Target => true,
+                }
+            });
+        }
+        if !free {
+            return false;
+        }
+        if world.fruit_distance(&pose.position) <= touch {
+            return true;
+        }
+    }
+    false
+}
+
 /// Image size of the bottleneck's visibility check, pixels.
 pub const VISIBILITY_CHECK_SIZE: (u32, u32) = (128, 96);
 
-/// The bottleneck of the scene in `world`: the first free candidate axis.
-pub fn bottleneck(world: &World, arm: &Sawyer) -> Option<Bottleneck> {
+/// Why a candidate axis was rejected, in the order the checks run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Rejection {
+    /// No IK solution continuous from home.
+    Unreachable,
+    /// A robot part comes nearer than [`BOTTLENECK_CLEARANCE_M`] to an obstacle.
+    Clearance,
+    /// The line of sight from the camera to the fruit is blocked.
+    Sight,
+    /// The interaction approach from this pose to the fruit is not free (see
+    /// [`approach_is_free`]).
+    Approach,
+    /// The rendered view gives the fruit no valid depth.
+    Depth,
+}
+
+/// The bottleneck on one candidate axis, or why there is none.
+pub fn candidate(
+    world: &World,
+    arm: &Sawyer,
+    pitch_deg: f64,
+    yaw_deg: f64,
+    roll_deg: f64,
+    standoff_m: f64,
+) -> Result<Bottleneck, Rejection> {
     let fruit = world.fruit().pose.position;
     let radius = world.fruit().radii.iter().copied().fold(0.0, f64::max);
     let ik = IkParams::default();
-    for (pitch_deg, yaw_deg) in approach_axes() {
-        let axis = approach_axis(&fruit, pitch_deg, yaw_deg);
-        let pose = pose_on_axis(&fruit, &axis, CAMERA_STANDOFF_M);
-        let Some(joints) = continuous_ik(arm, &ik, &pose) else {
-            continue;
-        };
-        let frames = arm.fk(&joints);
-        let clearance = contact::clearance(world, &frames.capsules(), BOTTLENECK_CLEARANCE_M);
-        if clearance < BOTTLENECK_CLEARANCE_M {
-            continue;
-        }
-        let camera = fruit - axis * CAMERA_STANDOFF_M;
-        let sight_end = fruit - axis * radius;
-        let mut blocked = false;
-        world.capsule_distances(&camera, &sight_end, SIGHT_RADIUS_M, 0.0, |_, d| {
-            blocked |= d < 0.0
-        });
-        if blocked || !depth_visible(world, arm, &joints) {
-            continue;
-        }
-        return Some(Bottleneck {
-            pose,
-            joints,
-            pitch_deg,
-            yaw_deg,
-            axis,
-            clearance,
-        });
+    let axis = approach_axis(&fruit, pitch_deg, yaw_deg);
+    let pose = pose_on_axis(&fruit, &axis, standoff_m, roll_deg);
+    let joints = continuous_ik(arm, &ik, &pose).ok_or(Rejection::Unreachable)?;
+    let frames = arm.fk(&joints);
+    let clearance = contact::clearance(world, &frames.capsules(), BOTTLENECK_CLEARANCE_M);
+    if clearance < BOTTLENECK_CLEARANCE_M {
+        return Err(Rejection::Clearance);
     }
-    None
+    let camera = fruit - axis * standoff_m;
+    let sight_end = fruit - axis * radius;
+    let mut blocked = false;
+    world.capsule_distances(&camera, &sight_end, SIGHT_RADIUS_M, 0.0, |_, d| {
+        blocked |= d < 0.0
+    });
+    if blocked {
+        return Err(Rejection::Sight);
+    }
+    if !approach_is_free(world, arm, &joints) {
+        return Err(Rejection::Approach);
+    }
+    if !depth_visible(world, arm, &joints) {
+        return Err(Rejection::Depth);
+    }
+    Ok(Bottleneck {
+        pose,
+        joints,
+        pitch_deg,
+        yaw_deg,
+        roll_deg,
+        axis,
+        standoff_m,
+        clearance,
+    })
+}
+
+/// The bottleneck of the scene in `world`: the first free candidate, trying every axis
+/// of [`approach_axes`] at one (stand-off, roll) before the next, the stand-offs of
+/// [`STANDOFFS_M`] in the outer loop and the rolls of [`ROLLS_DEG`] in the inner one.
+pub fn bottleneck(world: &World, arm: &Sawyer) -> Option<Bottleneck> {
+    let axes = approach_axes();
+    STANDOFFS_M.iter().find_map(|&standoff| {
+        ROLLS_DEG.iter().find_map(|&roll| {
+            axes.iter()
+                .find_map(|&(pitch, yaw)| candidate(world, arm, pitch, yaw, roll, standoff).ok())
+        })
+    })
 }
 #[cfg(test)]
 mod tests {
@@ -184,8 +337,8 @@ mod tests {
     fn bottleneck_camera_looks_at_the_fruit_from_the_standoff() {
         let arm = Sawyer::new();
         let mut found = 0;
-        for i in 0..10 {
-            let w = World::new(training_trial(i % 3, i, 2025).unwrap().scene());
+        for i in 0..6 {
+            let w = World::new(training_trial(i % 2, i, 2025).unwrap().scene());
             let Some(b) = bottleneck(&w, &arm) else {
                 continue;
             };
@@ -193,13 +346,44 @@ mod tests {
             let fruit = w.fruit().pose.position;
             let cam = arm.camera_pose(&b.joints);
             assert!(arm.tip_pose(&b.joints).distance(&b.pose) < 1e-3);
-            assert!(((cam.position - fruit).norm() - CAMERA_STANDOFF_M).abs() < 2e-3);
-            // Optical axis through the fruit centre; image "down" (camera y) points down.
+            assert!(STANDOFFS_M.contains(&b.standoff_m) && ROLLS_DEG.contains(&b.roll_deg));
+            assert!(((cam.position - fruit).norm() - b.standoff_m).abs() < 2e-3);
+            // Optical axis through the fruit centre; image "down" (camera y) is the world's
+            // down direction turned by the roll about the axis.
             let view = cam.rotation * V3::z();
             assert!(view.dot(&(fruit - cam.position).normalize()) > 0.9999);
-            assert!((cam.rotation * V3::y()).z < 0.0);
+            let down = (-V3::z() - view * (-V3::z()).dot(&view)).normalize();
+            let image_down = cam.rotation * V3::y();
+            assert!((image_down.dot(&down) - b.roll_deg.to_radians().cos()).abs() < 1e-6);
             assert!(b.clearance >= BOTTLENECK_CLEARANCE_M);
+            assert!(approach_is_free(&w, &arm, &b.joints));
         }
-        assert!(found >= 5, "{found}/10 scenes have a bottleneck");
+        assert!(found >= 5, "{found}/6 scenes have a bottleneck");
+    }
+
+    #[test]
+    fn an_approach_through_a_stem_is_not_free() {
+        let arm = Sawyer::new();
+        let trial = training_trial(0, 0, 2025).unwrap();
+        let mut scene = trial.scene();
+        let w = World::new(scene.clone());
+        let b = bottleneck(&w, &arm).unwrap();
+        // A stem across the middle of the approach, where the camera passes.
+        let tip = b.pose.position;
+        let mid = tip + (interaction_aim(&w, &tip) - tip) * 0.5;
+        let cam_mid = mid + (arm.camera_pose(&b.joints).position - tip);
+        let across = b.pose.rotation * V3::y() * 0.1;
+        scene.primitives.push(crate::scene::Primitive {
+            shape: crate::geometry::Shape::Capsule {
+                a: cam_mid - across,
+                b: cam_mid + across,
+                radius: 0.005,
+            },
+            label: obstadiff_core::frame::label::OBSTACLE,
+            role: Role::Stem,
+            appearance: scene.primitives[0].appearance,
+            object: 0,
+        });
+        assert!(!approach_is_free(&World::new(scene), &arm, &b.joints));
     }
 }

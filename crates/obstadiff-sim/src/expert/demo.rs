@@ -27,7 +27,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::ExpertError;
-use super::bottleneck::{Bottleneck, bottleneck};
+use super::bottleneck::{Bottleneck, interaction_aim};
 use super::planner::{Checker, PlannedPath, PlannerParams, plan, pose_distance};
 use crate::arm::{DOF, IkParams};
 use crate::config::SimConfig;
@@ -95,6 +95,9 @@ pub struct DemoInfo {
     pub goal_pose: [f64; 7],
     pub approach_pitch_deg: f64,
     pub approach_yaw_deg: f64,
+    pub approach_roll_deg: f64,
+    /// Camera–fruit distance of the bottleneck, metres.
+    pub standoff_m: f64,
     /// Seed of the accepted attempt.
     pub seed: u64,
     pub attempts: usize,
@@ -144,7 +147,8 @@ impl Recorder {
             seg,
             target_box: obs.target_box,
             ee_pose: obs.ee_pose,
-            action: *action,
+            // One rotation, one sign: the quaternion nearest the observed one's.
+            action: action.canonical_to(&obs.ee_pose),
         })?;
         Ok(())
     }
@@ -390,21 +394,61 @@ fn counts(failures: u64, attempts: usize) -> PlannerCounts {
     }
 }
 
-fn find_bottleneck(env: &GreenhouseEnv, trial: &Trial) -> Result<Bottleneck, ExpertError> {
-    let world = env.world().ok_or(crate::SimError::NoEpisode)?;
-    bottleneck(world, env.arm()).ok_or_else(|| ExpertError::NoBottleneck(trial.id.to_string()))
+/// The expert's commands at test time (the reference row `--controller expert`): the
+/// demonstrator's planner from home to `b` in `trial`'s scene, time-parameterised at the
+/// control rate as a demonstration is but without the hand tremor; the last command is `b`'s
+/// pose. Unlike a demonstration it is not executed before it is returned (the evaluation
+/// executes it); a planner failure is retried with a new seed, at most
+/// [`DemoParams::max_attempts`] times.
+pub fn expert_commands(
+    sim: &SimConfig,
+    trial: &Trial,
+    b: &Bottleneck,
+    seed: u64,
+    p: &DemoParams,
+) -> Result<Vec<Pose>, ExpertError> {
+    let p = DemoParams {
+        tremor_m: 0.0,
+        ..p.clone()
+    };
+    let mut env = GreenhouseEnv::new(sim.clone())?;
+    env.reset(trial)?;
+    let q0 = env.arm().home();
+    let start = env.arm().tip_pose(&q0);
+    for attempt in 0..p.max_attempts {
+        let mut rng = ChaCha8Rng::seed_from_u64(attempt_seed(seed, attempt));
+        let path = {
+            let world = env.world().ok_or(crate::SimError::NoEpisode)?;
+            let checker = Checker {
+                world,
+                arm: env.arm(),
+                ik: IkParams::default(),
+                params: &p.planner,
+            };
+            plan(&checker, &q0, &start, &b.pose, &mut rng)
+        };
+        if let Some(path) = path {
+            let mut commands = time_parameterise(&path, &env, &p, &mut rng);
+            commands.push(b.pose);
+            return Ok(commands);
+        }
+    }
+    Err(ExpertError::GaveUp {
+        trial: trial.id.to_string(),
+        attempts: p.max_attempts,
+    })
 }
 
-/// An alignment demonstration home → bottleneck in `trial`, rendered at `sim`'s image size.
+/// An alignment demonstration home → `b` (the [`super::bottleneck()`] of `trial`'s
+/// scene), rendered at `sim`'s image size.
 pub fn alignment_demo(
     sim: &SimConfig,
     trial: &Trial,
+    b: &Bottleneck,
     seed: u64,
     p: &DemoParams,
 ) -> Result<Demo, ExpertError> {
     let mut env = GreenhouseEnv::new(sim.clone())?;
-    env.reset(trial)?;
-    let b = find_bottleneck(&env, trial)?;
     let mut failures = 0;
     for attempt in 0..p.max_attempts {
         let s = attempt_seed(seed, attempt);
@@ -433,6 +477,8 @@ pub fn alignment_demo(
                         goal_pose: b.pose.to_vec7(),
                         approach_pitch_deg: b.pitch_deg,
                         approach_yaw_deg: b.yaw_deg,
+                        approach_roll_deg: b.roll_deg,
+                        standoff_m: b.standoff_m,
                         seed: s,
                         attempts: attempt + 1,
                         steps,
@@ -454,25 +500,16 @@ pub fn alignment_demo(
     })
 }
 
-/// An interaction demonstration in `trial`: from a perturbed bottleneck pose to touching
-/// the fruit.
+/// An interaction demonstration in `trial`: from a perturbed `b` (the
+/// [`super::bottleneck()`] of its scene) to touching the fruit.
 pub fn interaction_demo(
     sim: &SimConfig,
     trial: &Trial,
+    b: &Bottleneck,
     seed: u64,
     p: &DemoParams,
 ) -> Result<Demo, ExpertError> {
     let mut env = GreenhouseEnv::new(sim.clone())?;
-    env.reset(trial)?;
-    let b = find_bottleneck(&env, trial)?;
-    let world = env.world().ok_or(crate::SimError::NoEpisode)?;
-    let fruit = world.fruit().pose.position;
-    let radius = world
-        .fruit()
-        .radii
-        .iter()
-        .copied()
-        .fold(f64::INFINITY, f64::min);
     let mut failures = 0;
     for attempt in 0..p.max_attempts {
         let s = attempt_seed(seed, attempt);
@@ -504,15 +541,7 @@ pub fn interaction_demo(
         };
         let mut rec = Recorder::new(&env);
         let mut contact = Contact::new(true);
-        if let Some(steps) = approach(
-            &mut env,
-            first,
-            (&fruit, radius),
-            p,
-            &mut rng,
-            &mut rec,
-            &mut contact,
-        )? {
+        if let Some(steps) = approach(&mut env, first, p, &mut rng, &mut rec, &mut contact)? {
             return Ok(Demo {
                 frames: rec.frames,
                 info: DemoInfo {
@@ -522,6 +551,8 @@ pub fn interaction_demo(
                     goal_pose: start.to_vec7(),
                     approach_pitch_deg: b.pitch_deg,
                     approach_yaw_deg: b.yaw_deg,
+                    approach_roll_deg: b.roll_deg,
+                    standoff_m: b.standoff_m,
                     seed: s,
                     attempts: attempt + 1,
                     steps,
@@ -540,12 +571,12 @@ pub fn interaction_demo(
     })
 }
 
-/// Moves the tip straight towards the fruit at constant orientation until the
-/// target is touched; the number of recorded steps, or `None` on a contact or a miss.
+/// Moves the tip straight towards [`interaction_aim`] at constant orientation until the
+/// target is touched (the path the bottleneck search checked, from a perturbed start); the
+/// number of recorded steps, or `None` on a stem strike, a violation or a miss.
 fn approach(
     env: &mut GreenhouseEnv,
     mut obs: Observation,
-    (fruit, radius): (&V3, f64),
     p: &DemoParams,
     rng: &mut ChaCha8Rng,
     rec: &mut Recorder,
@@ -553,11 +584,10 @@ fn approach(
 ) -> Result<Option<usize>, ExpertError> {
     let start = obs.ee_pose;
     let dt = 1.0 / env.config().control_rate_hz;
-    // Aim at the fruit's near side (halfway from its centre to the surface facing the tip)
-    // rather than the centre: the tip rises less, so the camera above it passes under the
-    // fruit's stalk.
-    let toward_tip = (start.position - fruit).normalize();
-    let aim = fruit + toward_tip * (0.5 * radius);
+    let aim = interaction_aim(
+        env.world().ok_or(crate::SimError::NoEpisode)?,
+        &start.position,
+    );
     let fruit = &aim;
     let length = (fruit - start.position).norm();
     let profile = SpeedProfile {
@@ -621,73 +651,82 @@ mod tests {
         obs.ee_pose
     }
 
+    /// The first `n` training scenes (configs interleaved) that have a bottleneck.
+    fn scenes_with_bottleneck(n: usize, seed: u64) -> Vec<(Trial, Bottleneck)> {
+        let arm = crate::arm::Sawyer::new();
+        (0..30)
+            .map(|i| training_trial(i % 3, i / 3, seed).unwrap())
+            .filter_map(|t| {
+                super::super::bottleneck(&crate::world::World::new(t.scene()), &arm).map(|b| (t, b))
+            })
+            .take(n)
+            .collect()
+    }
+
     #[test]
     fn alignment_demos_are_collision_free_and_end_at_the_bottleneck() {
         let sim = tiny();
         let p = DemoParams::default();
-        let arm = crate::arm::Sawyer::new();
-        let with_bottleneck: Vec<Trial> = (0..30)
-            .map(|i| training_trial(i % 3, i / 3, sim.greenhouse_seed).unwrap())
-            .filter(|t| bottleneck(&crate::world::World::new(t.scene()), &arm).is_some())
-            .take(3)
-            .collect();
-        assert_eq!(with_bottleneck.len(), 3);
-        for (i, trial) in with_bottleneck.iter().enumerate() {
-            let trial = *trial;
-            let demo = alignment_demo(&sim, &trial, 11 + i as u64, &p).unwrap();
+        let scenes = scenes_with_bottleneck(3, sim.greenhouse_seed);
+        assert_eq!(scenes.len(), 3);
+        for (i, (trial, b)) in scenes.iter().enumerate() {
+            let demo = alignment_demo(&sim, trial, b, 11 + i as u64, &p).unwrap();
             let f = &demo.frames;
             assert_eq!(f.len(), demo.info.steps);
             assert!(f.len() > 10, "{} steps", f.len());
             let goal = Pose::from_vec7(&demo.info.goal_pose).unwrap();
+            assert!(goal.distance(&b.pose) < 1e-12);
             let last = Pose::from_vec7(f.ee_pose.last().unwrap()).unwrap();
             assert!(last.distance(&goal) <= p.goal_tolerance_m);
             assert!(last.angle_to(&goal) <= p.goal_tolerance_rad);
             let home = crate::arm::Sawyer::new().tip_pose(&crate::arm::Sawyer::new().home());
             assert!(Pose::from_vec7(&f.ee_pose[0]).unwrap().distance(&home) < 1e-3);
             // Commands keep the joints under the environment's limits, so a replay tracks.
-            replay_is_clean(&sim, &trial, f);
+            replay_is_clean(&sim, trial, f);
             // Same seed, same demonstration.
-            let again = alignment_demo(&sim, &trial, 11 + i as u64, &p).unwrap();
+            let again = alignment_demo(&sim, trial, b, 11 + i as u64, &p).unwrap();
             assert_eq!(again.frames.action, f.action);
         }
     }
 
     #[test]
-    #[ignore = "open: the straight approach strikes a stem with the camera in train:31; see the report"]
     fn interaction_demo_touches_the_fruit_from_near_the_bottleneck() {
-        // The quick preset's size: at 32×24 the stereo shadow of near leaves covers the fruit.
+        // The quick preset's size: at 32×24 the fruit's central crop holds a pixel or two.
         let sim = SimConfig {
             image_width: 128,
             image_height: 96,
             ..SimConfig::default()
         };
         let p = DemoParams::default();
-        let arm = crate::arm::Sawyer::new();
-        let trial = (0..30)
-            .map(|i| training_trial(1, i, sim.greenhouse_seed).unwrap())
-            .find(|t| bottleneck(&crate::world::World::new(t.scene()), &arm).is_some())
-            .unwrap();
-        let demo = interaction_demo(&sim, &trial, 5, &p).unwrap();
-        let g0 = demo.g0.unwrap();
-        assert!(g0.is_finite());
-        // The fruit is near the image centre at the camera stand-off.
-        assert!(
-            (g0.u - 16.0).abs() < 6.0 && (g0.v - 12.0).abs() < 6.0,
-            "{g0:?}"
-        );
-        assert!(
-            (g0.d - 1000.0 * (CAMERA_STANDOFF - 0.035)).abs() < 40.0,
-            "{g0:?}"
-        );
-        let start = Pose::from_vec7(&demo.frames.ee_pose[0]).unwrap();
-        let goal = Pose::from_vec7(&demo.info.goal_pose).unwrap();
-        assert!(start.distance(&goal) <= p.goal_tolerance_m);
-        // Stepping the stored actions from that start touches the fruit on the last one.
-        let mut env = GreenhouseEnv::new(sim.clone()).unwrap();
-        env.reset(&trial).unwrap();
-        let _ = &mut env;
-        assert!(demo.frames.len() > 3);
+        for (trial, b) in scenes_with_bottleneck(2, sim.greenhouse_seed) {
+            let demo = interaction_demo(&sim, &trial, &b, 5, &p).unwrap();
+            let g0 = demo.g0.unwrap();
+            assert!(g0.is_finite());
+            // The fruit is near the image centre, its near surface about a radius nearer
+            // than the stand-off.
+            assert!(
+                (g0.u - 64.0).abs() < 12.0 && (g0.v - 48.0).abs() < 12.0,
+                "{}: {g0:?}",
+                trial.id
+            );
+            assert!(
+                (g0.d - 1000.0 * (b.standoff_m - 0.035)).abs() < 40.0,
+                "{}: {g0:?}",
+                trial.id
+            );
+            let start = Pose::from_vec7(&demo.frames.ee_pose[0]).unwrap();
+            let goal = Pose::from_vec7(&demo.info.goal_pose).unwrap();
+            assert!(start.distance(&goal) <= p.goal_tolerance_m);
+            assert!(start.distance(&b.pose) <= 0.02);
+            assert!(demo.frames.len() > 3);
+            // Foliage may be brushed, never beyond the environment's limit (a violation
+            // would have rejected the attempt).
+            assert!(demo.info.contact_depth_m < sim.penetration_limit_m);
+            // The touch is the tip reaching the fruit: the last commanded step ends within
+            // the touch distance of its surface.
+            let world = crate::world::World::new(trial.scene());
+            let last = Pose::from_vec7(demo.frames.ee_pose.last().unwrap()).unwrap();
+            assert!(world.fruit_distance(&last.position) < 0.04, "{}", trial.id);
+        }
     }
-
-    const CAMERA_STANDOFF: f64 = super::super::CAMERA_STANDOFF_M;
 }

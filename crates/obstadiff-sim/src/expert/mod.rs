@@ -7,7 +7,7 @@ pub mod demo;
 pub mod planner;
 
 pub use bottleneck::{Bottleneck, CAMERA_STANDOFF_M, bottleneck};
-pub use demo::{Demo, DemoInfo, DemoParams, alignment_demo, interaction_demo};
+pub use demo::{Demo, DemoInfo, DemoParams, alignment_demo, expert_commands, interaction_demo};
 pub use planner::{PlannedPath, PlannerParams, plan};
 
 /// Errors of the demonstrator.
@@ -19,9 +19,7 @@ pub enum ExpertError {
     Core(#[from] obstadiff_core::Error),
     #[error("the simulator gave no segmentation map to record")]
     NoSegmentation,
-    #[error("{0}: no free bottleneck pose on any approach axis")]
-    NoBottleneck(String),
-    #[error("{trial}: no valid demonstration in {attempts} attempts")]
+    #[error("{trial}: no valid plan or demonstration in {attempts} attempts")]
     GaveUp { trial: String, attempts: usize },
 }
 

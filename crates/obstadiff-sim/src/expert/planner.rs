@@ -38,6 +38,8 @@ pub struct PlannerParams {
     pub max_iterations: usize,
     /// Probability of steering towards the goal instead of a random sample.
     pub goal_bias: f64,
+    /// Distance of the entry pose behind the goal along the goal's tool z, metres.
+    pub entry_m: f64,
     /// Random shortcut attempts on the found path.
     pub shortcut_attempts: usize,
     /// Passes of corner smoothing (moving average of positions on the densified path).
@@ -57,6 +59,7 @@ impl Default for PlannerParams {
             max_joint_jump: 0.2,
             max_iterations: 3000,
             goal_bias: 0.2,
+            entry_m: 0.06,
             shortcut_attempts: 40,
             smoothing_passes: 6,
             sample_min: [0.25, -0.45, -0.10],
@@ -156,6 +159,12 @@ struct Node {
 
 /// Plans a tool path from the arm at `q0` (tool at `start`) to `goal`: RRT, then
 /// shortcutting, then smoothing; `None` if no path is found within the iteration budget.
+///
+/// The RRT first aims at the goal's *entry pose*, the goal backed off
+/// [`PlannerParams::entry_m`] along its tool z, and the path ends with the straight slide
+/// from there into the goal: a goal in a narrow gap of the foliage (the bottleneck, whose
+/// camera looks through the gap along tool z) is hard to hit from a random tree node but
+/// easy to enter along its axis. If that fails, the RRT aims at the goal itself.
 pub fn plan(
     checker: &Checker<'_>,
     q0: &Joints,
@@ -163,7 +172,18 @@ pub fn plan(
     goal: &Pose,
     rng: &mut ChaCha8Rng,
 ) -> Option<PlannedPath> {
-    let waypoints = rrt(checker, q0, start, goal, rng)?;
+    let entry = Pose::new(
+        goal.position - goal.rotation * V3::z() * checker.params.entry_m,
+        goal.rotation,
+    );
+    let through_entry = rrt(checker, q0, start, &entry, rng).and_then(|mut w| {
+        w.push(*goal);
+        checker.follow_path(q0, &w).map(|_| w)
+    });
+    let waypoints = match through_entry {
+        Some(w) => w,
+        None => rrt(checker, q0, start, goal, rng)?,
+    };
     let waypoints = shortcut(checker, q0, waypoints, rng);
     let rough = checker.follow_path(q0, &waypoints)?;
     // Smooth the corners; keep the smoothest variant that is still valid.

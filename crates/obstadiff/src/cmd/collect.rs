@@ -29,12 +29,14 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     let cfg = Config::load(&args.preset, &args.overrides)?;
     let s = collect(&cfg, &args.out, !args.quiet, None)?;
     println!(
-        "{}: {} alignment demonstrations ({} new), {} replay trajectories ({} new)",
+        "{}: {} alignment demonstrations ({} new), {} replay trajectories ({} new); \
+         {} training scenes without a bottleneck pose left out",
         args.out.display(),
         s.resumed_episodes + s.new_episodes,
         s.new_episodes,
         s.resumed_replay + s.new_replay,
-        s.new_replay
+        s.new_replay,
+        s.skipped_scenes
     );
     cfg.save(&args.out.join("collect_config.toml"))?;
     Ok(())

@@ -7,11 +7,12 @@ use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Setting, TrialId};
 use obstadiff_core::metrics::Summary;
 use obstadiff_policy::DiffusionPolicy;
-use obstadiff_sim::expert::bottleneck;
+use obstadiff_sim::arm::home_pose;
+use obstadiff_sim::expert::{DemoParams, bottleneck, expert_commands};
 use obstadiff_sim::{Sawyer, World};
 
 use crate::config::Config;
-use crate::controllers::Straight;
+use crate::controllers::{Expert, Straight};
 use crate::eval::{EvalJob, evaluate, trial_ids};
 use crate::run_dir::RunDir;
 
@@ -27,6 +28,8 @@ pub enum Controller {
     NoSwitch,
     /// A straight line from home to the bottleneck pose (shows that the obstacles matter).
     Straight,
+    /// The expert planner from home to the bottleneck pose, run at test time (upper bound).
+    Expert,
 }
 
 impl Controller {
@@ -35,6 +38,7 @@ impl Controller {
             Controller::Policy => "policy",
             Controller::NoSwitch => "no-switch",
             Controller::Straight => "straight",
+            Controller::Expert => "expert",
         }
     }
 }
@@ -96,6 +100,7 @@ pub fn eval_run(
         Controller::Policy => info.method.name().to_string(),
         Controller::NoSwitch => format!("{} (no-switch)", info.method.name()),
         Controller::Straight => "straight".to_string(),
+        Controller::Expert => "expert".to_string(),
     };
     let job = |fingerprint| EvalJob {
         config: &cfg,
@@ -113,14 +118,51 @@ pub fn eval_run(
             );
             let horizon = cfg.policy.horizon;
             evaluate(&job(fp), |trial| {
-                let world = World::new(trial.scene());
-                let b = bottleneck(&world, &Sawyer::new())
-                    .with_context(|| format!("{}: no bottleneck pose", trial.id))?;
+                // Without a bottleneck pose there is nowhere to go: the arm stays at home
+                // and the trial fails by timeout.
+                let goal = match bottleneck(&World::new(trial.scene()), &Sawyer::new()) {
+                    Some(b) => b.pose,
+                    None => {
+                        eprintln!("{}: no bottleneck pose; the arm stays at home", trial.id);
+                        home_pose()
+                    }
+                };
                 Ok(Straight {
-                    goal: b.pose,
+                    goal,
                     step_m: STRAIGHT_STEP_M,
                     horizon,
                 })
+            })?
+            .0
+        }
+        Controller::Expert => {
+            let fp = format!(
+                "expert|{}",
+                toml::to_string(&cfg).context("serialising the config")?
+            );
+            let horizon = cfg.policy.horizon;
+            let params = DemoParams {
+                max_attempts: cfg.collect.max_attempts,
+                ..DemoParams::default()
+            };
+            evaluate(&job(fp), |trial| {
+                // A trial without a bottleneck or a plan keeps the arm at home and fails by
+                // timeout; the reason is printed.
+                let commands = match bottleneck(&World::new(trial.scene()), &Sawyer::new()) {
+                    None => Err(format!("{}: no bottleneck pose", trial.id)),
+                    Some(b) => {
+                        let seed = cfg.eval.seed
+                            ^ ((trial.id.setting as u64) << 32)
+                            ^ trial.id.index as u64;
+                        expert_commands(&cfg.sim, trial, &b, seed, &params)
+                            .map_err(|e| e.to_string())
+                    }
+                };
+                let commands = commands.unwrap_or_else(|reason| {
+                    eprintln!("{reason}; the arm stays at home");
+                    Vec::new()
+                });
+                Ok(Expert::new(home_pose(), commands, horizon))
             })?
             .0
         }
