@@ -153,103 +153,17 @@ impl Tiles {
     fn build(world: &World, camera: &Pose, intr: &Intrinsics) -> Self {
         let cols = intr.width.div_ceil(TILE);
         let rows = intr.height.div_ceil(TILE);
+        let placed: Vec<Vec<(u32, Candidate)>> = (0..world.len())
+            .into_par_iter()
+            .map(|id| place(world, id, camera, intr))
+            .collect();
         let mut lists = vec![Vec::new(); (cols * rows) as usize];
-        let inv = camera.inverse();
-        let (w, h) = (intr.width, intr.height);
-        // A point nearer than this to the camera that a pixel's ray reaches has z ≥ CLIP_Z.
-        let clip_near = CLIP_Z
-            * (1.0 + (f64::from(w) / intr.fx).powi(2) + (f64::from(h) / intr.fy).powi(2)).sqrt()
-            * 2.0;
-        let mut spans = Vec::new();
-        for id in 0..world.len() {
-            let b = world.aabb(id);
-            let mut zmin = f64::INFINITY;
-            let mut zmax = f64::NEG_INFINITY;
-            let (mut umin, mut vmin, mut umax, mut vmax) = (
-                f64::INFINITY,
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-                f64::NEG_INFINITY,
-            );
-            for k in 0..8 {
-                let corner = V3::new(
-                    if k & 1 == 0 { b.min.x } else { b.max.x },
-                    if k & 2 == 0 { b.min.y } else { b.max.y },
-                    if k & 4 == 0 { b.min.z } else { b.max.z },
-                );
-                let p = inv.rotation * corner + inv.position;
-                zmin = zmin.min(p.z);
-                zmax = zmax.max(p.z);
-                if p.z > 1e-6 {
-                    let u = intr.fx * p.x / p.z + intr.cx;
-                    let v = intr.fy * p.y / p.z + intr.cy;
-                    umin = umin.min(u);
-                    umax = umax.max(u);
-                    vmin = vmin.min(v);
-                    vmax = vmax.max(v);
-                }
-            }
-            if zmax <= 1e-6 {
-                continue; // Entirely behind the camera.
-            }
-            // A box reaching behind the image plane may cover any pixel.
-            let (u0, v0, u1, v1) = if zmin <= 1e-3 {
-                (0, 0, w - 1, h - 1)
-            } else {
-                if umax < 0.0 || vmax < 0.0 || umin >= f64::from(w) || vmin >= f64::from(h) {
-                    continue;
-                }
-                let lo = |x: f64| x.floor().max(0.0) as u32;
-                (lo(umin), lo(vmin), lo(umax).min(w - 1), lo(vmax).min(h - 1))
-            };
-            let c = camera.position;
-            let near = (c - c.sup(&b.min).inf(&b.max)).norm();
-            // Column span [first, last] of each pixel row v0..=v1 (empty: first > last).
-            spans.clear();
-            let full = (u0 as i64, u1 as i64);
-            // Distance to the oriented box (the primitive's own box may not hold all of a
-            // leaf's teeth).
-            let (oc, axes, half) = world.solid(id).oriented_box();
-            let local = axes.tr_mul(&(c - oc));
-            let box_near = (local - local.sup(&-half).inf(&half)).norm();
-            if box_near > clip_near {
-                match projected_hull(world, id, &inv, intr) {
-                    Some(hull) => row_spans(&hull, v0, v1, full, &mut spans),
-                    None => continue, // No part in front of the camera.
-                }
-            } else {
-                spans.extend((v0..=v1).map(|_| full));
-            }
-            for ty in v0 / TILE..=v1 / TILE {
-                for tx in u0 / TILE..=u1 / TILE {
-                    let mut c = Candidate {
-                        near,
-                        id: id as u32,
-                        rows: [0; TILE as usize],
-                    };
-                    let x0 = i64::from(tx * TILE);
-                    let mut any = 0u16;
-                    for (r, row) in c.rows.iter_mut().enumerate() {
-                        let v = ty * TILE + r as u32;
-                        if v < v0 || v > v1 {
-                            continue;
-                        }
-                        let (a, z) = spans[(v - v0) as usize];
-                        let (a, z) = ((a - x0).max(0), (z - x0).min(i64::from(TILE) - 1));
-                        if a <= z {
-                            *row = (((1u32 << (z - a + 1)) - 1) << a) as u16;
-                            any |= *row;
-                        }
-                    }
-                    if any != 0 {
-                        lists[(ty * cols + tx) as usize].push(c);
-                    }
-                }
-            }
+        for (tile, c) in placed.into_iter().flatten() {
+            lists[tile as usize].push(c);
         }
-        for l in &mut lists {
+        lists.par_iter_mut().for_each(|l| {
             l.sort_by(|a, b| a.near.total_cmp(&b.near).then(a.id.cmp(&b.id)));
-        }
+        });
         Tiles { cols, lists }
     }
 
@@ -275,6 +189,111 @@ impl Tiles {
         }
         best
     }
+}
+
+/// The tiles primitive `id` may cover, each with its candidate entry.
+fn place(world: &World, id: usize, camera: &Pose, intr: &Intrinsics) -> Vec<(u32, Candidate)> {
+    let cols = intr.width.div_ceil(TILE);
+    let inv = camera.inverse();
+    let (w, h) = (intr.width, intr.height);
+    let mut placed = Vec::new();
+    let b = world.aabb(id);
+    let mut zmin = f64::INFINITY;
+    let mut zmax = f64::NEG_INFINITY;
+    let (mut umin, mut vmin, mut umax, mut vmax) = (
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for k in 0..8 {
+        let corner = V3::new(
+            if k & 1 == 0 { b.min.x } else { b.max.x },
+            if k & 2 == 0 { b.min.y } else { b.max.y },
+            if k & 4 == 0 { b.min.z } else { b.max.z },
+        );
+        let p = inv.rotation * corner + inv.position;
+        zmin = zmin.min(p.z);
+        zmax = zmax.max(p.z);
+        if p.z > 1e-6 {
+            let u = intr.fx * p.x / p.z + intr.cx;
+            let v = intr.fy * p.y / p.z + intr.cy;
+            umin = umin.min(u);
+            umax = umax.max(u);
+            vmin = vmin.min(v);
+            vmax = vmax.max(v);
+        }
+    }
+    if zmax <= 1e-6 {
+        return placed; // Entirely behind the camera.
+    }
+    // A box reaching behind the image plane may cover any pixel.
+    let (u0, v0, u1, v1) = if zmin <= 1e-3 {
+        (0, 0, w - 1, h - 1)
+    } else {
+        if umax < 0.0 || vmax < 0.0 || umin >= f64::from(w) || vmin >= f64::from(h) {
+            return placed;
+        }
+        let lo = |x: f64| x.floor().max(0.0) as u32;
+        (lo(umin), lo(vmin), lo(umax).min(w - 1), lo(vmax).min(h - 1))
+    };
+    let c = camera.position;
+    let near = (c - c.sup(&b.min).inf(&b.max)).norm();
+    // Column span [first, last] of each pixel row v0..=v1 (empty: first > last).
+    let mut spans = Vec::with_capacity((v1 - v0 + 1) as usize);
+    let full = (i64::from(u0), i64::from(u1));
+    // A point nearer than this to the camera that a pixel's ray reaches has z ≥ CLIP_Z.
+    let clip_near = CLIP_Z
+        * (1.0 + (f64::from(w) / intr.fx).powi(2) + (f64::from(h) / intr.fy).powi(2)).sqrt()
+        * 2.0;
+    // Distance to the oriented box (the primitive's own box may not hold all of a leaf's
+    // teeth).
+    let (oc, axes, half) = world.solid(id).oriented_box();
+    let local = axes.tr_mul(&(c - oc));
+    let box_near = (local - local.sup(&-half).inf(&half)).norm();
+    if box_near > clip_near {
+        match projected_hull(world, id, &inv, intr) {
+            Some(hull) => row_spans(&hull, v0, v1, full, &mut spans),
+            None => return placed, // No part in front of the camera.
+        }
+    } else {
+        spans.extend((v0..=v1).map(|_| full));
+    }
+    for ty in v0 / TILE..=v1 / TILE {
+        // Rows of this band within v0..=v1 and the columns they span.
+        let (r0, r1) = ((ty * TILE).max(v0), (ty * TILE + TILE - 1).min(v1));
+        let band = &spans[(r0 - v0) as usize..=(r1 - v0) as usize];
+        let (lo, hi) = band
+            .iter()
+            .filter(|(a, z)| a <= z)
+            .fold((i64::MAX, i64::MIN), |(lo, hi), &(a, z)| {
+                (lo.min(a), hi.max(z))
+            });
+        if lo > hi {
+            continue;
+        }
+        for tx in (lo as u32) / TILE..=(hi as u32) / TILE {
+            let mut cand = Candidate {
+                near,
+                id: id as u32,
+                rows: [0; TILE as usize],
+            };
+            let x0 = i64::from(tx * TILE);
+            let mut any = 0u16;
+            for (k, &(a, z)) in band.iter().enumerate() {
+                let (a, z) = ((a - x0).max(0), (z - x0).min(i64::from(TILE) - 1));
+                if a <= z {
+                    let row = &mut cand.rows[(r0 - ty * TILE) as usize + k];
+                    *row = (((1u32 << (z - a + 1)) - 1) << a) as u16;
+                    any |= *row;
+                }
+            }
+            if any != 0 {
+                placed.push((ty * cols + tx, cand));
+            }
+        }
+    }
+    placed
 }
 
 /// Convex hull (counter-clockwise, in pixel coordinates) of the projection of the part
