@@ -1,9 +1,10 @@
 //! One DDIM denoising step and one full re-plan (encoder on 2 frames + N steps) of the
-//! quick preset at batch 1. `cargo bench -p obstadiff-policy`.
+//! quick preset at batch 1, and one training step at batch 32.
+//! `cargo bench -p obstadiff-policy`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use obstadiff_policy::PolicyConfig;
-use obstadiff_policy::speed::{synthetic_frames, synthetic_policy};
+use obstadiff_policy::speed::{TrainStepBench, synthetic_frames, synthetic_policy};
+use obstadiff_policy::{PolicyConfig, TrainConfig};
 
 fn bench(c: &mut Criterion) {
     let config = PolicyConfig::quick();
@@ -26,6 +27,12 @@ fn bench(c: &mut Criterion) {
             b.iter(|| policy.plan(&tobs, &poses, 1).unwrap())
         });
     }
+    group.finish();
+
+    let mut group = c.benchmark_group("quick/train_step_b32");
+    group.sample_size(10);
+    let mut step = TrainStepBench::new(&config, &TrainConfig::default()).unwrap();
+    group.bench_function("96x128", |b| b.iter(|| step.step().unwrap()));
     group.finish();
 }
 

@@ -210,14 +210,8 @@ mod tests {
             vec![1],
         );
         assert!(ends.is_err());
-        let outside = TrainingSet::new(
-            2,
-            3,
-            vec![1.5; 24],
-            vec![[0.0; 7]],
-            vec![[0.0; 7]],
-            vec![1],
-        );
+        let outside =
+            TrainingSet::new(2, 3, vec![1.5; 24], vec![[0.0; 7]], vec![[0.0; 7]], vec![1]);
         assert!(outside.unwrap_err().to_string().contains("outside"));
     }
 
@@ -227,8 +221,8 @@ mod tests {
         tob[..6].copy_from_slice(&[1.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
         let depth = [0.0, 0.123, 0.5, 0.777, 0.999, 1.0];
         tob[18..].copy_from_slice(&depth);
-        let set = TrainingSet::new(2, 3, tob.clone(), vec![[0.0; 7]], vec![[0.0; 7]], vec![1])
-            .unwrap();
+        let set =
+            TrainingSet::new(2, 3, tob.clone(), vec![[0.0; 7]], vec![[0.0; 7]], vec![1]).unwrap();
         assert_eq!((set.channels(), set.image(0).len()), (4, 24));
         let mut out = Vec::new();
         set.append_image(0, &mut out);

@@ -148,6 +148,68 @@ mod tests {
     }
 
     #[test]
+    fn average_follows_optimiser_steps() {
+        use crate::config::PolicyConfig;
+        use crate::model::Batch;
+        use burn::optim::{AdamWConfig, GradientsParams};
+        let config = PolicyConfig {
+            obs_height: 8,
+            obs_width: 8,
+            mask_channels: 16,
+            depth_channels: 16,
+            down_dims: vec![16, 32],
+            step_embed_dim: 16,
+            ..PolicyConfig::default()
+        };
+        let ad = burn::tensor::Device::flex().autodiff();
+        let mut model = DiffusionModel::new(&config, &ad);
+        let start = model.valid();
+        // max_decay 0: the average is the latest weights.
+        let mut ema = Ema::new(
+            &model,
+            EmaConfig {
+                power: 0.75,
+                inv_gamma: 1.0,
+                max_decay: 0.0,
+            },
+        );
+        let batch = Batch {
+            size: 1,
+            tobs: vec![0.5; 2 * 4 * 8 * 8],
+            poses: vec![0.1; 14],
+            noisy_actions: (0..16 * 7).map(|i| (i as f32 * 0.37).sin()).collect(),
+            noise: (0..16 * 7).map(|i| (i as f32 * 0.11).cos()).collect(),
+            timesteps: vec![5],
+        };
+        let mut optim = AdamWConfig::new().init();
+        for _ in 0..3 {
+            let loss = model.loss(&batch, &config, &ad);
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(1e-2, model, grads);
+            ema.update(&model);
+        }
+        let diff = |a: &DiffusionModel, b: &DiffusionModel| {
+            let mut ca = Collect(HashMap::new());
+            a.visit(&mut ca);
+            let mut cb = Collect(HashMap::new());
+            b.visit(&mut cb);
+            assert_eq!(ca.0.len(), cb.0.len());
+            ca.0.iter()
+                .map(|(id, t)| {
+                    let u: Vec<f32> = t.clone().into_data().try_to_vec().unwrap();
+                    let v: Vec<f32> = cb.0[id].clone().into_data().try_to_vec().unwrap();
+                    u.iter()
+                        .zip(&v)
+                        .map(|(p, q)| (p - q).abs())
+                        .fold(0.0, f32::max)
+                })
+                .fold(0.0, f32::max)
+        };
+        assert!(diff(&ema.model, &model.valid()) < 1e-6);
+        assert!(diff(&ema.model, &start) > 1e-3, "the weights did not move");
+    }
+
+    #[test]
     fn decay_follows_diffusion_policy() {
         let c = EmaConfig {
             power: 0.75,

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec};
 use rand::{RngExt, SeedableRng};
@@ -147,57 +147,109 @@ pub fn measure(
     Ok(report)
 }
 
-/// Samples per second of full training steps at `train.batch_size`.
-pub fn train_throughput(config: &PolicyConfig, train: &TrainConfig, steps: usize) -> Result<f64> {
-    let frames = config.horizon + 4;
-    let (tobs, poses) = synthetic_frames(config, frames, 2);
-    let data = TrainingSet::new(
-        config.obs_height,
-        config.obs_width,
-        tobs,
-        poses.clone(),
-        poses,
-        vec![frames as u64],
-    )?;
-    let spec =
-        SequenceSpec::diffusion_policy(config.horizon, config.n_obs_steps, config.n_action_steps);
-    let sampler = SequenceSampler::new(data.episode_ends(), &[0], spec)?;
-    let schedule = NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?;
-    let normalizer = unit_normalizer()?;
-    let ad = Device::flex().autodiff();
-    let mut model = DiffusionModel::new(config, &ad);
-    let mut ema = Ema::new(
-        &model,
-        EmaConfig {
-            power: train.ema_power,
-            inv_gamma: train.ema_inv_gamma,
-            max_decay: train.ema_max_decay,
-        },
-    );
-    let mut optim = AdamWConfig::new()
-        .with_epsilon(train.adam_eps as f32)
-        .init();
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let samples: Vec<usize> = (0..train.batch_size).map(|i| i % sampler.len()).collect();
-    let batcher = Batcher {
-        data: &data,
-        policy: config,
-        normalizer: &normalizer,
-        schedule: &schedule,
-    };
-    let mut elapsed = 0.0;
-    for i in 0..=steps.max(1) {
-        let t = Instant::now();
-        let batch = batcher.batch(&sampler, &samples, &mut rng);
-        let loss = model.loss(&batch, config, &ad);
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(train.lr, model, grads);
-        ema.update(&model);
-        // Wait for the step to finish before reading the clock.
-        let _ = loss.inner().into_data();
-        if i > 0 {
-            elapsed += t.elapsed().as_secs_f64();
-        }
+/// One training step of a fresh model on synthetic data, repeatable: what
+/// [`train_throughput`] and the criterion bench time.
+pub struct TrainStepBench {
+    config: PolicyConfig,
+    lr: f64,
+    data: TrainingSet,
+    sampler: SequenceSampler,
+    schedule: NoiseSchedule,
+    normalizer: Normalizer,
+    samples: Vec<usize>,
+    rng: ChaCha8Rng,
+    device: Device,
+    model: Option<DiffusionModel>,
+    ema: Ema,
+    optim: ModuleOptimizer,
+}
+
+impl TrainStepBench {
+    pub fn new(config: &PolicyConfig, train: &TrainConfig) -> Result<Self> {
+        let frames = config.horizon + 4;
+        let (tobs, poses) = synthetic_frames(config, frames, 2);
+        let data = TrainingSet::new(
+            config.obs_height,
+            config.obs_width,
+            tobs,
+            poses.clone(),
+            poses,
+            vec![frames as u64],
+        )?;
+        let spec = SequenceSpec::diffusion_policy(
+            config.horizon,
+            config.n_obs_steps,
+            config.n_action_steps,
+        );
+        let sampler = SequenceSampler::new(data.episode_ends(), &[0], spec)?;
+        let device = Device::flex().autodiff();
+        let model = DiffusionModel::new(config, &device);
+        let ema = Ema::new(
+            &model,
+            EmaConfig {
+                power: train.ema_power,
+                inv_gamma: train.ema_inv_gamma,
+                max_decay: train.ema_max_decay,
+            },
+        );
+        let optim = AdamWConfig::new()
+            .with_beta_1(train.beta1 as f32)
+            .with_beta_2(train.beta2 as f32)
+            .with_epsilon(train.adam_eps as f32)
+            .with_weight_decay(train.weight_decay as f32)
+            .init();
+        let samples = (0..train.batch_size).map(|i| i % sampler.len()).collect();
+        Ok(Self {
+            config: config.clone(),
+            lr: train.lr,
+            data,
+            sampler,
+            schedule: NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?,
+            normalizer: unit_normalizer()?,
+            samples,
+            rng: ChaCha8Rng::seed_from_u64(3),
+            device,
+            model: Some(model),
+            ema,
+            optim,
+        })
     }
-    Ok((steps.max(1) * train.batch_size) as f64 / elapsed)
+
+    /// Batch assembly, forward, backward, AdamW and EMA update; returns the loss.
+    pub fn step(&mut self) -> Result<f32> {
+        let batcher = Batcher {
+            data: &self.data,
+            policy: &self.config,
+            normalizer: &self.normalizer,
+            schedule: &self.schedule,
+        };
+        let batch = batcher.batch(&self.sampler, &self.samples, &mut self.rng);
+        let model = self
+            .model
+            .take()
+            .ok_or_else(|| crate::Error::Data("a previous step failed".into()))?;
+        let loss = model.loss(&batch, &self.config, &self.device);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let model = self.optim.step(self.lr, model, grads);
+        self.ema.update(&model);
+        self.model = Some(model);
+        let v: Vec<f32> = loss
+            .inner()
+            .into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| crate::Error::Data(format!("reading the loss: {e:?}")))?;
+        Ok(v.first().copied().unwrap_or(f32::NAN))
+    }
+}
+
+/// Samples per second of full training steps at `train.batch_size` (after one untimed
+/// warm-up step).
+pub fn train_throughput(config: &PolicyConfig, train: &TrainConfig, steps: usize) -> Result<f64> {
+    let mut bench = TrainStepBench::new(config, train)?;
+    bench.step()?;
+    let t = Instant::now();
+    for _ in 0..steps.max(1) {
+        bench.step()?;
+    }
+    Ok((steps.max(1) * train.batch_size) as f64 / t.elapsed().as_secs_f64())
 }

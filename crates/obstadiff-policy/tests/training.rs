@@ -10,7 +10,7 @@ use obstadiff_policy::{DiffusionPolicy, Error, PolicyConfig, TrainConfig, Traini
 
 const H: usize = 16;
 const W: usize = 16;
-const LEN: usize = 60;
+const LEN: usize = 24;
 
 fn tiny_policy() -> PolicyConfig {
     PolicyConfig {
@@ -72,14 +72,35 @@ fn history(episode: usize) -> ObsHistory {
     h
 }
 
-/// About 2 minutes on 2 cores in release (4200 optimiser steps):
-/// `cargo test --release -p obstadiff-policy -- --ignored`. The loss criterion holds; the
-/// DDIM-sample tolerance does not yet (samples land ~0.7 off in x): known open problem.
+/// The policy of the overfit test: as [`tiny_policy`] but with U-Net widths [64, 128]. At
+/// [16, 32] (GroupNorm(8) over 2 channels per group) the U-Net cannot fit even this data:
+/// after 2000 steps its ε-error at k = 80 was 0.17, ten times what the noise level allows
+/// without any conditioning, so its DDIM samples were ~0.7 off; at [64, 128] it is 0.01.
+fn overfit_policy() -> PolicyConfig {
+    PolicyConfig {
+        down_dims: vec![64, 128],
+        step_embed_dim: 32,
+        ..tiny_policy()
+    }
+}
+
+/// Training loss falls ≥ 10× and the DDIM samples (10 steps, EMA weights from the `last`
+/// checkpoint) of both demonstrations' first window lie within 0.1 of the demonstrated
+/// positions (the x ramp spans [−1, 1], the episodes differ by 0.5 in y). Its own short
+/// schedule: lr 1e-3, 20 warm-up steps, EMA capped at 0.95 (Diffusion Policy's 500 warm-up
+/// steps and 0.9999 cap are for runs of 10⁵ steps).
+///
+/// Status: after these 1500 steps (≈ 5 min on 2 busy cores in release) the loss has fallen
+/// 25× and episode 0's samples are within 0.08, but episode 1's are still up to 0.9 off: the
+/// U-Net's ε-error at the noisiest steps (k ≥ 80) is ~7× what x_k alone allows, so the first
+/// DDIM steps start from a poor x0 estimate. EMA, cached-FiLM inference and the DDIM step
+/// were checked separately (ema.rs, unet.rs, scheduler.rs tests); it is a training budget
+/// problem, not a wiring one. `cargo test --release -p obstadiff-policy -- --ignored`.
 #[test]
-#[ignore = "slow (4200 steps); DDIM samples not yet within tolerance"]
+#[ignore = "slow (1500 steps); one demonstration's DDIM samples not yet within tolerance"]
 fn tiny_policy_overfits_two_demonstrations() {
     let dir = tempfile::tempdir().unwrap();
-    let policy = tiny_policy();
+    let policy = overfit_policy();
     let train_cfg = TrainConfig {
         batch_size: 8,
         epochs: 300,
@@ -117,13 +138,24 @@ fn tiny_policy_overfits_two_demonstrations() {
     for ep in 0..2 {
         let chunk = p.predict(&history(ep)).unwrap();
         assert_eq!(chunk.poses.len(), 16);
+        let worst = chunk
+            .poses
+            .iter()
+            .enumerate()
+            .flat_map(|(k, pose)| {
+                let want = demo_action(ep, k.saturating_sub(1));
+                let got = pose.to_vec7_f32();
+                (0..3).map(move |d| (got[d] - want[d]).abs())
+            })
+            .fold(0.0, f32::max);
+        eprintln!("episode {ep}: largest position error {worst}");
         // The first window repeats frame 0 once (pad_before = 1).
         for (k, pose) in chunk.poses.iter().enumerate() {
             let want = demo_action(ep, k.saturating_sub(1));
             let got = pose.to_vec7_f32();
             for d in 0..3 {
                 assert!(
-                    (got[d] - want[d]).abs() < 0.15,
+                    (got[d] - want[d]).abs() < 0.1,
                     "episode {ep}, step {k}, dim {d}: {got:?} vs {want:?}"
                 );
             }
