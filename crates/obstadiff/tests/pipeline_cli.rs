@@ -121,3 +121,73 @@ fn collect_train_and_evaluate_three_trials() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// The ACT network shrunk for CI.
+const TINY_ACT: [&str; 12] = [
+    "--set",
+    "act.resnet_base_width=16",
+    "--set",
+    "act.dim_model=32",
+    "--set",
+    "act.n_heads=4",
+    "--set",
+    "act.dim_feedforward=64",
+    "--set",
+    "act_train.epochs=1",
+    "--set",
+    "act_train.batch_size=8",
+];
+
+#[test]
+fn reproduce_trains_and_evaluates_every_method_then_reuses_them() {
+    let root: PathBuf =
+        std::env::temp_dir().join(format!("obstadiff-reproduce-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    // Collected first at the full episode timeout; reproduce then finds the dataset done.
+    let mut args = vec!["collect", "--quiet", "--set", "collect.n_replay=0"];
+    args.extend(TINY);
+    ok(&obstadiff(&args, &[("--out", &root.join("data"))]));
+
+    let mut args = vec![
+        "reproduce",
+        "--methods",
+        "obstadiff,act-rgb,act-tob",
+        "--limit",
+        "1",
+        "--set",
+        "collect.n_replay=0",
+        "--set",
+        "train.epochs=1",
+        "--set",
+        "train.batch_size=8",
+        "--set",
+        "sim.episode_timeout_s=1.5",
+    ];
+    args.extend(TINY);
+    args.extend(TINY_ACT);
+    ok(&obstadiff(&args, &[("--out", &root)]));
+
+    let csv = std::fs::read_to_string(root.join("table.csv")).unwrap();
+    let methods: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(methods, ["obstadiff", "act-rgb", "act-tob"], "{csv}");
+    assert!(csv.lines().skip(1).all(|l| l.ends_with(",3")), "{csv}");
+    for f in ["table.md", "rates.png", "val_loss.png"] {
+        assert!(root.join(f).exists(), "{f}");
+    }
+    let config = std::fs::read_to_string(root.join("runs/act-rgb/config.toml")).unwrap();
+    assert!(config.contains("image_input = \"rgb\""), "{config}");
+
+    // A rerun trains nothing again: the logs of the finished runs are left as they were.
+    let log = root.join("runs/act-tob/checkpoints/train_log.csv");
+    let before = std::fs::metadata(&log).unwrap().modified().unwrap();
+    ok(&obstadiff(&args, &[("--out", &root)]));
+    assert_eq!(std::fs::metadata(&log).unwrap().modified().unwrap(), before);
+    assert_eq!(
+        std::fs::read_to_string(root.join("table.csv")).unwrap(),
+        csv
+    );
+}

@@ -6,7 +6,6 @@ use anyhow::{Context, Result};
 use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Setting, TrialId};
 use obstadiff_core::metrics::Summary;
-use obstadiff_policy::DiffusionPolicy;
 use obstadiff_sim::arm::home_pose;
 use obstadiff_sim::expert::{DemoParams, bottleneck, expert_commands};
 use obstadiff_sim::{Sawyer, World};
@@ -15,6 +14,7 @@ use crate::config::Config;
 use crate::controllers::{Expert, Straight};
 use crate::eval::{EvalJob, evaluate, trial_ids};
 use crate::run_dir::RunDir;
+use crate::run_policy::RunPolicy;
 
 /// Speed of the straight-line controller: 1.5 cm per 10 Hz step (0.15 m/s).
 const STRAIGHT_STEP_M: f64 = 0.015;
@@ -168,11 +168,10 @@ pub fn eval_run(
         }
         Controller::Policy | Controller::NoSwitch => {
             // Fails early, with the reason, before any trial starts.
-            DiffusionPolicy::load(&checkpoint, Some(&cfg.policy))?;
+            RunPolicy::load(info.method, &checkpoint, &cfg)?;
             let fp = fingerprint(&cfg, controller, &checkpoint)?;
-            let policy_cfg = cfg.policy.clone();
             evaluate(&job(fp), |_| {
-                Ok(DiffusionPolicy::load(&checkpoint, Some(&policy_cfg))?)
+                RunPolicy::load(info.method, &checkpoint, &cfg)
             })?
             .0
         }
