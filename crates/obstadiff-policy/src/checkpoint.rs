@@ -3,7 +3,9 @@
 //! so the file alone rebuilds the policy and stays loadable by any safetensors reader.
 //! Writes are atomic (temporary file + rename).
 //!
-//! Tensor names are burn's module paths (`unet.down.0.res1.block1.conv.weight`); Linear
+//! Tensor names are burn's module paths (`unet.down.0.res1.block1.conv.weight`), written
+//! without the encoder enum's variant (`encoder.masks…`, `encoder.backbone…`), so ObstaDiff
+//! checkpoints from before the [`ObsEncoder`](crate::resnet::ObsEncoder) seam load; Linear
 //! weights are stored `[in, out]` as burn holds them (PyTorch's `nn.Linear` is `[out, in]`).
 
 use std::path::Path;
@@ -32,6 +34,7 @@ pub struct CheckpointMeta {
 /// Safetensors bytes of `model` with the metadata in the header.
 pub fn checkpoint_bytes(model: &DiffusionModel, meta: &CheckpointMeta) -> Result<Vec<u8>> {
     let mut store = SafetensorsStore::from_bytes(None)
+        .skip_enum_variants(true)
         .metadata(KEY_POLICY, to_toml(&meta.policy)?)
         .metadata(
             KEY_NORMALIZER,
@@ -129,8 +132,9 @@ pub fn model_from_bytes(
     meta.policy
         .validate()
         .map_err(|e| Error::checkpoint(path, e.to_string()))?;
-    let mut model = DiffusionModel::new(&meta.policy, device);
-    let mut store = SafetensorsStore::from_bytes(Some(bytes));
+    let mut model = DiffusionModel::new(&meta.policy, device)
+        .map_err(|e| Error::checkpoint(path, e.to_string()))?;
+    let mut store = SafetensorsStore::from_bytes(Some(bytes)).skip_enum_variants(true);
     let result = model
         .load_from(&mut store)
         .map_err(|e| Error::checkpoint(path, format!("weights do not fit the model: {e}")))?;
@@ -184,7 +188,9 @@ mod tests {
         };
         let device = Device::flex();
         // Not the fresh initialisation that loading starts from.
-        let model = DiffusionModel::new(&config, &device).map(&mut Shift);
+        let model = DiffusionModel::new(&config, &device)
+            .unwrap()
+            .map(&mut Shift);
         let rows = [[-1.0f32; 7], [1.0f32; 7]];
         let m = MinMax::fit(rows.iter().map(|r| &r[..]), 7).unwrap();
         let meta = CheckpointMeta {
@@ -205,6 +211,9 @@ mod tests {
             m.unet.forward(x, &[3], g).into_data().try_to_vec().unwrap()
         };
         assert_eq!(w(&model), w(&loaded));
-        assert_ne!(w(&DiffusionModel::new(&config, &device)), w(&loaded));
+        assert_ne!(
+            w(&DiffusionModel::new(&config, &device).unwrap()),
+            w(&loaded)
+        );
     }
 }

@@ -2,10 +2,21 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::resnet::{DpResnetEncoder, ImageInput, ResnetConfig};
 use crate::{Error, Result};
 
 /// Dimension of an action and of the end-effector pose: `[x, y, z, qx, qy, qz, qw]`.
 pub const POSE_DIM: usize = 7;
+
+/// Which observation encoder conditions the U-Net.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EncoderKind {
+    /// ObstaDiff's structured TOB encoder (§3.3).
+    Structured,
+    /// Diffusion Policy's GroupNorm ResNet-18 (the DP baselines of §4.1).
+    Resnet18,
+}
 
 /// The diffusion policy's architecture and sampling settings (§3.3–3.4, App. A.2).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -21,9 +32,15 @@ pub struct PolicyConfig {
     pub n_obs_steps: usize,
     /// Actions executed per re-plan (paper 8).
     pub n_action_steps: usize,
-    /// Channel widths of the mask and depth encoder branches (paper 32, 16).
+    /// The observation encoder: `structured` (ObstaDiff) or `resnet18` (DP baselines).
+    pub encoder: EncoderKind,
+    /// The image per frame: `tob` (ObstaDiff, DP(TOB)), `rgb` or `rgbd` (ResNet only).
+    pub image_input: ImageInput,
+    /// Channel widths of the mask and depth encoder branches (paper 32, 16; structured only).
     pub mask_channels: usize,
     pub depth_channels: usize,
+    /// ResNet-18 stem width (64 in ResNet-18; `resnet18` encoder only).
+    pub resnet_base_width: usize,
     /// U-Net channel widths per level (Diffusion Policy image configs: [512, 1024, 2048]).
     pub down_dims: Vec<usize>,
     /// U-Net temporal kernel size (5).
@@ -48,8 +65,11 @@ impl Default for PolicyConfig {
             horizon: 16,
             n_obs_steps: 2,
             n_action_steps: 8,
+            encoder: EncoderKind::Structured,
+            image_input: ImageInput::Tob,
             mask_channels: 32,
             depth_channels: 16,
+            resnet_base_width: 64,
             down_dims: vec![512, 1024, 2048],
             kernel_size: 5,
             n_groups: 8,
@@ -73,12 +93,24 @@ impl PolicyConfig {
         }
     }
 
-    /// Per-step condition width: 2·mask + 2·depth keypoint coordinates + the 7-D pose (103).
-    pub fn obs_feature_dim(&self) -> usize {
-        2 * self.mask_channels + 2 * self.depth_channels + POSE_DIM
+    /// The ResNet's input channels and width (used by the `resnet18` encoder).
+    pub fn resnet_config(&self) -> ResnetConfig {
+        ResnetConfig {
+            in_channels: self.image_input.channels(),
+            base_width: self.resnet_base_width,
+        }
     }
 
-    /// Global condition width `T_o · 103` (206).
+    /// Per-step condition width: structured, 2·mask + 2·depth keypoint coordinates + the
+    /// 7-D pose (103); ResNet-18, the 512-D pooled feature + the pose (519).
+    pub fn obs_feature_dim(&self) -> usize {
+        match self.encoder {
+            EncoderKind::Structured => 2 * self.mask_channels + 2 * self.depth_channels + POSE_DIM,
+            EncoderKind::Resnet18 => DpResnetEncoder::out_dim(self.resnet_config()),
+        }
+    }
+
+    /// Global condition width `T_o · D` (206 structured, 1038 ResNet-18).
     pub fn global_cond_dim(&self) -> usize {
         self.n_obs_steps * self.obs_feature_dim()
     }
@@ -104,13 +136,24 @@ impl PolicyConfig {
                 self.n_action_steps, self.horizon, self.n_obs_steps
             ));
         }
-        for (name, c) in [("mask", self.mask_channels), ("depth", self.depth_channels)] {
-            if c == 0 || c % crate::encoder::GROUP_SIZE != 0 {
-                return bad(format!(
-                    "{name}_channels = {c} must be a positive multiple of {}",
-                    crate::encoder::GROUP_SIZE
-                ));
+        match self.encoder {
+            EncoderKind::Structured => {
+                if self.image_input != ImageInput::Tob {
+                    return bad(format!(
+                        "the structured encoder reads TOBs, not image_input = {:?}",
+                        self.image_input
+                    ));
+                }
+                for (name, c) in [("mask", self.mask_channels), ("depth", self.depth_channels)] {
+                    if c == 0 || c % crate::encoder::GROUP_SIZE != 0 {
+                        return bad(format!(
+                            "{name}_channels = {c} must be a positive multiple of {}",
+                            crate::encoder::GROUP_SIZE
+                        ));
+                    }
+                }
             }
+            EncoderKind::Resnet18 => self.resnet_config().validate()?,
         }
         if self.down_dims.is_empty() {
             return bad("down_dims is empty".into());
@@ -235,6 +278,27 @@ mod tests {
         assert_eq!(p.obs_feature_dim(), 103);
         assert_eq!(p.global_cond_dim(), 206);
         TrainConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn resnet_encoder_condition_and_checks() {
+        let p: PolicyConfig =
+            toml::from_str("encoder = \"resnet18\"\nimage_input = \"rgbd\"").unwrap();
+        p.validate().unwrap();
+        assert_eq!(p.obs_feature_dim(), 519);
+        assert_eq!(p.global_cond_dim(), 1038);
+        assert_eq!(p.resnet_config().in_channels, 4);
+        let rgb = PolicyConfig {
+            image_input: ImageInput::Rgb,
+            ..PolicyConfig::default()
+        };
+        assert!(rgb.validate().unwrap_err().to_string().contains("TOB"));
+        let narrow = PolicyConfig {
+            encoder: EncoderKind::Resnet18,
+            resnet_base_width: 24,
+            ..PolicyConfig::default()
+        };
+        assert!(narrow.validate().is_err());
     }
 
     #[test]

@@ -120,7 +120,7 @@ mod tests {
             ..PolicyConfig::default()
         };
         let device = burn::tensor::Device::flex();
-        let model = DiffusionModel::new(&config, &device);
+        let model = DiffusionModel::new(&config, &device).unwrap();
         let mut ema = Ema::new(
             &model,
             EmaConfig {
@@ -162,7 +162,7 @@ mod tests {
             ..PolicyConfig::default()
         };
         let ad = burn::tensor::Device::flex().autodiff();
-        let mut model = DiffusionModel::new(&config, &ad);
+        let mut model = DiffusionModel::new(&config, &ad).unwrap();
         let start = model.valid();
         // max_decay 0: the average is the latest weights.
         let mut ema = Ema::new(
@@ -183,7 +183,9 @@ mod tests {
         };
         let mut optim = AdamWConfig::new().init();
         for _ in 0..3 {
-            let loss = model.loss(&batch, &config, &ad);
+            let loss = model
+                .loss(&batch, &config, &ad, crate::resnet::Crop::Center)
+                .unwrap();
             let grads = GradientsParams::from_grads(loss.backward(), &model);
             model = optim.step(1e-2, model, grads);
             ema.update(&model);

@@ -21,7 +21,9 @@
 //! - baselines (§4.1): [`resnet`] is DP's real-image ResNet-18 (torchvision layout,
 //!   GroupNorm with `C/16` groups, no pretrained weights, global average pool → 512-D,
 //!   random 90 % crop in training, centre crop at evaluation) with the
-//!   [`resnet::ObsEncoder`] seam for the U-Net; [`act`] is ACT as LeRobot implements it
+//!   [`resnet::ObsEncoder`] seam for the U-Net — `policy.encoder = "resnet18"` with
+//!   `policy.image_input = "rgb" | "rgbd" | "tob"` gives DP(RGB), DP(RGB-D), DP(TOB), trained
+//!   by the same [`train::train`] (1038-D condition at `T_o = 2`); [`act`] is ACT as LeRobot implements it
 //!   (post-norm, 4/4/1 layers, latent 32, `L1 + 10·KL`, AdamW 1e-5, no temporal ensembling).
 //!
 //! GPU backends (`cuda`, `wgpu` features) only add burn's devices; training and inference
@@ -44,7 +46,7 @@ pub mod speed;
 pub mod train;
 pub mod unet;
 
-pub use config::{POSE_DIM, PolicyConfig, TrainConfig};
+pub use config::{EncoderKind, POSE_DIM, PolicyConfig, TrainConfig};
 pub use data::TrainingSet;
 pub use error::{Error, Result};
 pub use policy::DiffusionPolicy;

@@ -1,18 +1,21 @@
-//! The trainable network of the policy: the structured encoder and the U-Net, with the
-//! ε-prediction loss (Eq. loss of §3.4).
+//! The trainable network of the policy: the observation encoder (ObstaDiff's structured
+//! encoder, or DP's ResNet-18 for the baselines) and the U-Net, with the ε-prediction loss
+//! (Eq. loss of §3.4).
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::config::{POSE_DIM, PolicyConfig};
+use crate::config::{EncoderKind, POSE_DIM, PolicyConfig};
 use crate::encoder::{EncoderConfig, StructuredObsEncoder};
+use crate::resnet::{Crop, DpResnetEncoder, ObsEncoder};
 use crate::unet::{ConditionalUnet1d, UnetConfig};
+use crate::{Error, Result};
 
-/// A batch in network units: TOBs in `[0, 1]`, poses and actions normalised to `[−1, 1]`.
+/// A batch in network units: images in `[0, 1]`, poses and actions normalised to `[−1, 1]`.
 #[derive(Clone, Debug)]
 pub struct Batch {
     pub size: usize,
-    /// `size · T_o` frames, `4 × H × W` each.
+    /// `size · T_o` frames, `image_input.channels() × H × W` each (the TOB for ObstaDiff).
     pub tobs: Vec<f32>,
     /// `size · T_o` rows of 7.
     pub poses: Vec<f32>,
@@ -27,42 +30,70 @@ pub struct Batch {
 /// Encoder + U-Net.
 #[derive(Module, Debug)]
 pub struct DiffusionModel {
-    pub encoder: StructuredObsEncoder,
+    pub encoder: ObsEncoder,
     pub unet: ConditionalUnet1d,
 }
 
 impl DiffusionModel {
-    /// Fresh weights, drawn from the device's generator seeded with `config.seed`.
-    pub fn new(config: &PolicyConfig, device: &Device) -> Self {
+    /// Fresh weights, drawn from the device's generator seeded with `config.seed`. The
+    /// encoder is drawn first, so a structured model gets the same weights as before the
+    /// encoder seam.
+    pub fn new(config: &PolicyConfig, device: &Device) -> Result<Self> {
+        config.validate()?;
         device.seed(config.seed);
-        let encoder = StructuredObsEncoder::new(
-            EncoderConfig {
-                mask_channels: config.mask_channels,
-                depth_channels: config.depth_channels,
-            },
-            device,
-        );
+        let encoder = match config.encoder {
+            EncoderKind::Structured => ObsEncoder::Structured(StructuredObsEncoder::new(
+                EncoderConfig {
+                    mask_channels: config.mask_channels,
+                    depth_channels: config.depth_channels,
+                },
+                device,
+            )),
+            EncoderKind::Resnet18 => {
+                ObsEncoder::Resnet(DpResnetEncoder::new(config.resnet_config(), device)?)
+            }
+        };
         let unet = ConditionalUnet1d::new(&unet_config(config), device);
-        Self { encoder, unet }
+        Ok(Self { encoder, unet })
     }
 
-    /// Global condition `[B, T_o · 103]` from `tobs [B·T_o, 4, H, W]` and `poses [B·T_o, 7]`.
-    pub fn global_cond(&self, tobs: Tensor<4>, poses: Tensor<2>, batch: usize) -> Tensor<2> {
-        let feats = self.encoder.forward(tobs, poses);
-        let [rows, d] = feats.dims();
-        feats.reshape([batch, rows / batch.max(1) * d])
+    /// Global condition `[B, T_o · D]` from `images [B·T_o, C, H, W]` and
+    /// `poses [B·T_o, 7]`; `crop` only matters to the ResNet encoder.
+    pub fn global_cond(
+        &self,
+        images: Tensor<4>,
+        poses: Tensor<2>,
+        batch: usize,
+        crop: Crop,
+    ) -> Result<Tensor<2>> {
+        self.encoder.global_cond(images, poses, batch, crop)
     }
 
     /// Mean squared error between the true and the predicted noise.
-    pub fn loss(&self, batch: &Batch, config: &PolicyConfig, device: &Device) -> Tensor<1> {
-        let (b, t_o, h, w) = (
+    pub fn loss(
+        &self,
+        batch: &Batch,
+        config: &PolicyConfig,
+        device: &Device,
+        crop: Crop,
+    ) -> Result<Tensor<1>> {
+        let (b, t_o, c, h, w) = (
             batch.size,
             config.n_obs_steps,
+            config.image_input.channels(),
             config.obs_height,
             config.obs_width,
         );
-        let tobs = Tensor::<4>::from_data(
-            TensorData::new(batch.tobs.clone(), [b * t_o, 4, h, w]),
+        if batch.tobs.len() != b * t_o * c * h * w || batch.poses.len() != b * t_o * POSE_DIM {
+            return Err(Error::Data(format!(
+                "batch of {b} holds {} image and {} pose values, expected {} frames of {c}×{h}×{w}",
+                batch.tobs.len(),
+                batch.poses.len(),
+                b * t_o
+            )));
+        }
+        let images = Tensor::<4>::from_data(
+            TensorData::new(batch.tobs.clone(), [b * t_o, c, h, w]),
             device,
         );
         let poses = Tensor::<2>::from_data(
@@ -73,9 +104,9 @@ impl DiffusionModel {
         let noisy =
             Tensor::<3>::from_data(TensorData::new(batch.noisy_actions.clone(), shape), device);
         let noise = Tensor::<3>::from_data(TensorData::new(batch.noise.clone(), shape), device);
-        let cond = self.global_cond(tobs, poses, b);
+        let cond = self.global_cond(images, poses, b, crop)?;
         let pred = self.unet.forward(noisy, &batch.timesteps, cond);
-        (pred - noise).square().mean()
+        Ok((pred - noise).square().mean())
     }
 }
 

@@ -12,7 +12,6 @@ use std::path::Path;
 use burn::tensor::{Device, Tensor, TensorData};
 use obstadiff_core::policy::{ActionChunk, ObsHistory, Policy};
 use obstadiff_core::pose::Pose;
-use obstadiff_core::tob::Tob;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -21,6 +20,7 @@ use crate::checkpoint::load_checkpoint;
 use crate::config::{POSE_DIM, PolicyConfig};
 use crate::model::DiffusionModel;
 use crate::normalizer::Normalizer;
+use crate::resnet::Crop;
 use crate::scheduler::{NoiseSchedule, Scheduler, SchedulerKind};
 use crate::unet::{GlobalFilm, StepFilm};
 use crate::{Error, Result};
@@ -103,14 +103,16 @@ impl DiffusionPolicy {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
     }
 
-    /// Encodes `batch · T_o` frames: `tobs` (4×H×W each, `[0, 1]`) and raw poses (7 each).
+    /// Encodes `batch · T_o` frames: `tobs` (the `image_input` image, C×H×W each, `[0, 1]`)
+    /// and raw poses (7 each). The ResNet encoder sees the centre crop, as DP at evaluation.
     pub fn condition(&self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Conditioning> {
         let c = &self.config;
         let rows = batch * c.n_obs_steps;
-        let frame = Tob::CHANNELS * c.obs_height * c.obs_width;
+        let channels = c.image_input.channels();
+        let frame = channels * c.obs_height * c.obs_width;
         if batch == 0 || tobs.len() != rows * frame || poses.len() != rows * POSE_DIM {
             return Err(Error::Data(format!(
-                "expected {rows} frames of 4×{}×{} and {rows} poses, got {} TOB values and {} pose values",
+                "expected {rows} frames of {channels}×{}×{} and {rows} poses, got {} image values and {} pose values",
                 c.obs_height,
                 c.obs_width,
                 tobs.len(),
@@ -120,11 +122,11 @@ impl DiffusionPolicy {
         let mut poses = poses.to_vec();
         self.normalizer.ee_pose.normalize(&mut poses);
         let tobs = Tensor::<4>::from_data(
-            TensorData::new(tobs.to_vec(), [rows, 4, c.obs_height, c.obs_width]),
+            TensorData::new(tobs.to_vec(), [rows, channels, c.obs_height, c.obs_width]),
             &self.device,
         );
         let poses = Tensor::<2>::from_data(TensorData::new(poses, [rows, POSE_DIM]), &self.device);
-        let global = self.model.global_cond(tobs, poses, batch);
+        let global = self.model.global_cond(tobs, poses, batch, Crop::Center)?;
         Ok(Conditioning {
             batch,
             film: self.model.unet.global_film(global),
@@ -178,15 +180,12 @@ impl DiffusionPolicy {
                 )));
             }
             for f in h.frames() {
-                if f.tob.shape() != [Tob::CHANNELS, c.obs_height, c.obs_width]
-                    || f.tob.data.len() != Tob::CHANNELS * c.obs_height * c.obs_width
-                {
-                    return Err(Error::Data(format!(
-                        "history {i}: TOB is {}×{}, the policy expects {}×{}",
-                        f.tob.height, f.tob.width, c.obs_height, c.obs_width
-                    )));
-                }
-                tobs.extend_from_slice(&f.tob.data);
+                c.image_input
+                    .append_pixels(f, c.obs_height, c.obs_width, &mut tobs)
+                    .map_err(|e| match e {
+                        Error::Data(m) => Error::Data(format!("history {i}: {m}")),
+                        e => e,
+                    })?;
                 poses.extend_from_slice(&f.ee_pose.to_vec7_f32());
             }
         }

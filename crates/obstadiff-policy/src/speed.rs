@@ -91,7 +91,7 @@ fn unit_normalizer() -> Result<Normalizer> {
 /// A policy with freshly initialised weights, for timing.
 pub fn synthetic_policy(config: &PolicyConfig) -> Result<DiffusionPolicy> {
     let device = Device::flex();
-    let model = DiffusionModel::new(config, &device);
+    let model = DiffusionModel::new(config, &device)?;
     DiffusionPolicy::new(model, config.clone(), unit_normalizer()?, device)
 }
 
@@ -131,7 +131,7 @@ pub fn measure(
         policy.plan(&tobs, &flat_poses, 1)?;
         plans.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    let model = DiffusionModel::new(config, &Device::flex());
+    let model = DiffusionModel::new(config, &Device::flex())?;
     let report = SpeedReport {
         down_dims: config.down_dims.clone(),
         obs_hw: [config.obs_height, config.obs_width],
@@ -183,7 +183,7 @@ impl TrainStepBench {
         );
         let sampler = SequenceSampler::new(data.episode_ends(), &[0], spec)?;
         let device = Device::flex().autodiff();
-        let model = DiffusionModel::new(config, &device);
+        let model = DiffusionModel::new(config, &device)?;
         let ema = Ema::new(
             &model,
             EmaConfig {
@@ -228,7 +228,12 @@ impl TrainStepBench {
             .model
             .take()
             .ok_or_else(|| crate::Error::Data("a previous step failed".into()))?;
-        let loss = model.loss(&batch, &self.config, &self.device);
+        let loss = model.loss(
+            &batch,
+            &self.config,
+            &self.device,
+            crate::resnet::Crop::Center,
+        )?;
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         let model = self.optim.step(self.lr, model, grads);
         self.ema.update(&model);

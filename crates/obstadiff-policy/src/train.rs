@@ -8,7 +8,10 @@
 //! `get_cosine_schedule_with_warmup` over all steps of all epochs; the validation loss is
 //! computed with the EMA weights (the ones saved and deployed) and a fixed noise seed, so
 //! epochs compare on the same noise; `best` is the lowest validation loss (or the lowest
-//! training loss when there is no validation episode).
+//! training loss when there is no validation episode). The DP baselines' random crops come
+//! from a second ChaCha8 generator seeded with `(seed, epoch)`, so the batch order and
+//! diffusion noise are those of the ObstaDiff run with the same seed; validation uses the
+//! centre crop.
 //!
 //! Files in `out_dir`: `last.safetensors`, `best.safetensors`, `resume.bin` (training and
 //! EMA weights, optimiser state and counters, for `resume`), `train_log.csv`, `loss.png`,
@@ -25,7 +28,6 @@ use burn::tensor::{Bytes, Device};
 use indicatif::{ProgressBar, ProgressStyle};
 use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
-use obstadiff_core::tob::Tob;
 use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -39,6 +41,7 @@ use crate::ema::{Ema, EmaConfig};
 use crate::model::{Batch, DiffusionModel};
 use crate::normalizer::{MinMax, Normalizer};
 use crate::plot::plot_losses;
+use crate::resnet::Crop;
 use crate::scheduler::NoiseSchedule;
 use crate::{Error, Result};
 
@@ -119,7 +122,7 @@ impl Batcher<'_> {
         let mut batch = Batch {
             size: samples.len(),
             tobs: Vec::with_capacity(
-                samples.len() * t_o * 4 * self.data.height() * self.data.width(),
+                samples.len() * t_o * self.data.channels() * self.data.height() * self.data.width(),
             ),
             poses: Vec::with_capacity(samples.len() * t_o * POSE_DIM),
             noisy_actions: Vec::with_capacity(samples.len() * h * POSE_DIM),
@@ -169,7 +172,8 @@ fn evaluate(
     let (mut sum, mut n) = (0.0, 0usize);
     for chunk in idx.chunks(train.batch_size) {
         let batch = batcher.batch(sampler, chunk, &mut rng);
-        sum += scalar(model.loss(&batch, batcher.policy, device))? * chunk.len() as f64;
+        let loss = model.loss(&batch, batcher.policy, device, Crop::Center)?;
+        sum += scalar(loss)? * chunk.len() as f64;
         n += chunk.len();
     }
     Ok(sum / n.max(1) as f64)
@@ -227,15 +231,17 @@ pub fn train(
 ) -> Result<TrainReport> {
     policy.validate()?;
     train.validate()?;
-    if data.channels() != Tob::CHANNELS
+    if data.channels() != policy.image_input.channels()
         || data.height() != policy.obs_height
         || data.width() != policy.obs_width
     {
         return Err(Error::Data(format!(
-            "training images are {}×{}×{}, the policy takes TOBs of 4×{}×{}",
+            "training images are {}×{}×{}, the policy takes {:?} images of {}×{}×{}",
             data.channels(),
             data.height(),
             data.width(),
+            policy.image_input,
+            policy.image_input.channels(),
             policy.obs_height,
             policy.obs_width
         )));
@@ -255,7 +261,7 @@ pub fn train(
     let plain = Device::flex();
     let ad = plain.clone().autodiff();
 
-    let mut model = DiffusionModel::new(policy, &ad);
+    let mut model = DiffusionModel::new(policy, &ad)?;
     let ema_config = EmaConfig {
         power: train.ema_power,
         inv_gamma: train.ema_inv_gamma,
@@ -370,6 +376,9 @@ pub fn train(
         );
         let mut order: Vec<usize> = (0..train_sampler.len()).collect();
         order.shuffle(&mut rng);
+        let mut crop_rng = ChaCha8Rng::seed_from_u64(
+            train.seed.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ epoch as u64 ^ 0x6372_6f70,
+        );
         let bar = if train.progress {
             ProgressBar::new(steps_per_epoch as u64)
         } else {
@@ -385,7 +394,7 @@ pub fn train(
         let mut lr = cosine_lr(train.lr, step, train.warmup_steps, total_steps);
         for chunk in order.chunks(train.batch_size) {
             let batch = batcher.batch(&train_sampler, chunk, &mut rng);
-            let loss = model.loss(&batch, policy, &ad);
+            let loss = model.loss(&batch, policy, &ad, Crop::Random(&mut crop_rng))?;
             let grads = GradientsParams::from_grads(loss.backward(), &model);
             lr = cosine_lr(train.lr, step, train.warmup_steps, total_steps);
             model = optim.step(lr, model, grads);

@@ -265,3 +265,99 @@ fn enum_seam_keeps_checkpoint_names() {
     let result = fresh.load_from(&mut load).unwrap();
     assert!(result.missing.is_empty() && result.errors.is_empty());
 }
+
+/// DP(RGB-D): a ResNet-18-conditioned diffusion model takes `[B·T_o, 4, H, W]` images, its
+/// condition is `T_o · (8·base + 7)` wide, one epoch of training writes a checkpoint, and
+/// the loaded policy plans from RGB-D frames (RGB resized from the camera, TOB depth).
+#[test]
+fn dp_rgbd_trains_one_epoch_and_plans_from_frames() {
+    use obstadiff_core::policy::{ObsHistory, Policy};
+    use obstadiff_policy::config::EncoderKind;
+    use obstadiff_policy::data::quantize;
+    use obstadiff_policy::model::DiffusionModel;
+    use obstadiff_policy::{DiffusionPolicy, PolicyConfig, TrainConfig, TrainingSet, train};
+
+    let (h, w, len) = (24, 32, 20);
+    let policy = PolicyConfig {
+        obs_height: h,
+        obs_width: w,
+        encoder: EncoderKind::Resnet18,
+        image_input: ImageInput::Rgbd,
+        resnet_base_width: 16,
+        down_dims: vec![16, 32],
+        step_embed_dim: 16,
+        num_inference_steps: 4,
+        ..PolicyConfig::default()
+    };
+    assert_eq!(policy.global_cond_dim(), 2 * (128 + 7));
+    let device = Device::flex();
+    let model = DiffusionModel::new(&policy, &device).unwrap();
+    assert!(matches!(model.encoder, ObsEncoder::Resnet(_)));
+    let cond = model
+        .global_cond(
+            Tensor::<4>::ones([4, 4, h, w], &device),
+            Tensor::<2>::zeros([4, 7], &device),
+            2,
+            Crop::Center,
+        )
+        .unwrap();
+    assert_eq!(cond.dims(), [2, policy.global_cond_dim()]);
+
+    let (mut images, mut poses, mut actions) = (Vec::new(), Vec::new(), Vec::new());
+    for ep in 0..2 {
+        for i in 0..len {
+            images.extend((0..4 * h * w).map(|p| quantize(((p + 7 * i + ep) % 11) as f32 / 10.0)));
+            let s = i as f32 / len as f32;
+            poses.push([s, ep as f32, 0.2, 0.0, 0.0, 0.0, 1.0]);
+            actions.push([s + 0.05, ep as f32, 0.2, 0.0, 0.0, 0.0, 1.0]);
+        }
+    }
+    let ends = vec![len as u64, 2 * len as u64];
+    let data = TrainingSet::from_images(
+        4,
+        h,
+        w,
+        images,
+        poses.clone(),
+        actions.clone(),
+        ends.clone(),
+    )
+    .unwrap();
+    let train_cfg = TrainConfig {
+        batch_size: 8,
+        epochs: 1,
+        val_ratio: 0.0,
+        progress: false,
+        ..TrainConfig::default()
+    };
+    let dir = std::env::temp_dir().join(format!("obstadiff-dp-rgbd-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let report = train(&data, &policy, &train_cfg, &dir, false).unwrap();
+    assert!(report.best_loss.is_finite() && report.best_loss > 0.0);
+
+    // 3-channel data is refused by the RGB-D policy, with both shapes named.
+    let rgb_data =
+        TrainingSet::from_images(3, h, w, vec![0; 2 * len * 3 * h * w], poses, actions, ends)
+            .unwrap();
+    let err = train(&rgb_data, &policy, &train_cfg, &dir.join("rgb"), false).unwrap_err();
+    assert!(err.to_string().contains("3×24×32"), "{err}");
+
+    let mut planner = DiffusionPolicy::load(&report.best_checkpoint, Some(&policy)).unwrap();
+    let mut history = ObsHistory::new(2).unwrap();
+    let mut tob = Tob {
+        height: h as u32,
+        width: w as u32,
+        data: vec![0.5; 4 * h * w],
+    };
+    tob.data[..h * w].fill(0.0);
+    history.push(PolicyFrame {
+        rgb: RgbImage::from_pixel(64, 48, image::Rgb([200, 30, 90])),
+        depth: DepthImage::new(64, 48),
+        tob,
+        ee_pose: Pose::from_position(0.1, 0.0, 0.2),
+    });
+    let chunks = planner.predict_batch(&[&history]).unwrap();
+    assert_eq!(chunks.len(), 1);
+    assert_eq!(chunks[0].poses.len(), 16);
+    let _ = std::fs::remove_dir_all(&dir);
+}
