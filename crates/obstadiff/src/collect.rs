@@ -417,6 +417,14 @@ mod tests {
                 "fruit in view at the end"
             );
         }
+        // Every interaction demonstration touched the fruit (the demonstrator keeps only
+        // those) brushing foliage less deeply than the environment's limit, with a finite g0.
+        let library = ds.replay_library().unwrap();
+        for (k, scene) in m.replay_scenes.iter().enumerate() {
+            let depth = scene["contact_depth_m"].as_f64().unwrap();
+            assert!(depth < cfg.sim.penetration_limit_m, "replay {k}: {depth}");
+            assert!(library.entries()[k].g0.is_finite());
+        }
         std::fs::remove_dir_all(&out).unwrap();
     }
 }
