@@ -9,6 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use obstadiff_policy::EncoderKind;
 use obstadiff_policy::resnet::ImageInput;
 use obstadiff_policy::train::EpochLog;
 use serde::{Deserialize, Serialize};
@@ -54,11 +55,32 @@ impl Method {
         }
     }
 
-    /// The run's config: the preset with this method's input written into it, so that the
-    /// saved `config.toml` says what the run saw.
+    /// The diffusion policy's observation encoder: ObstaDiff's structured encoder, or DP's
+    /// ResNet-18 for the DP baselines.
+    pub fn encoder(&self) -> EncoderKind {
+        match self {
+            Method::DpRgb | Method::DpRgbd | Method::DpTob => EncoderKind::Resnet18,
+            _ => EncoderKind::Structured,
+        }
+    }
+
+    /// The run's config: the preset with this method's input and encoder written into it, so
+    /// that the saved `config.toml` says what the run saw (ACT runs leave `[policy]` as the
+    /// preset has it: they do not read it). The DP baselines train with the
+    /// paper's batch sizes (§4.1: 16 for DP(RGB) and DP(RGB-D), 32 for DP(TOB)), which
+    /// replace `train.batch_size`; ObstaDiff keeps the preset's.
     pub fn configure(&self, cfg: &Config) -> Config {
         let mut cfg = cfg.clone();
         cfg.act.image_input = self.image_input();
+        if self.family() == Family::Diffusion {
+            cfg.policy.encoder = self.encoder();
+            cfg.policy.image_input = self.image_input();
+        }
+        match self {
+            Method::DpRgb | Method::DpRgbd => cfg.train.batch_size = 16,
+            Method::DpTob => cfg.train.batch_size = 32,
+            _ => {}
+        }
         cfg
     }
 

@@ -151,7 +151,7 @@ fn reproduce_trains_and_evaluates_every_method_then_reuses_them() {
     let mut args = vec![
         "reproduce",
         "--methods",
-        "obstadiff,act-rgb,act-tob",
+        "obstadiff,dp-rgb,dp-rgbd,dp-tob,act-rgb,act-tob",
         "--limit",
         "1",
         "--set",
@@ -173,13 +173,30 @@ fn reproduce_trains_and_evaluates_every_method_then_reuses_them() {
         .skip(1)
         .map(|l| l.split(',').next().unwrap())
         .collect();
-    assert_eq!(methods, ["obstadiff", "act-rgb", "act-tob"], "{csv}");
+    assert_eq!(
+        methods,
+        [
+            "obstadiff",
+            "dp-rgb",
+            "dp-rgbd",
+            "dp-tob",
+            "act-rgb",
+            "act-tob"
+        ],
+        "{csv}"
+    );
     assert!(csv.lines().skip(1).all(|l| l.ends_with(",3")), "{csv}");
     for f in ["table.md", "rates.png", "val_loss.png"] {
         assert!(root.join(f).exists(), "{f}");
     }
     let config = std::fs::read_to_string(root.join("runs/act-rgb/config.toml")).unwrap();
     assert!(config.contains("image_input = \"rgb\""), "{config}");
+    // DP(RGB-D): DP's ResNet on RGB + depth, with the paper's batch of 16.
+    let config = std::fs::read_to_string(root.join("runs/dp-rgbd/config.toml")).unwrap();
+    let config: toml::Table = toml::from_str(&config).unwrap();
+    assert_eq!(config["policy"]["encoder"].as_str(), Some("resnet18"));
+    assert_eq!(config["policy"]["image_input"].as_str(), Some("rgbd"));
+    assert_eq!(config["train"]["batch_size"].as_integer(), Some(16));
 
     // A rerun trains nothing again: the logs of the finished runs are left as they were.
     let log = root.join("runs/act-tob/checkpoints/train_log.csv");

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use obstadiff_core::dataset::Dataset;
 use obstadiff_policy::act::train_act;
 
@@ -51,12 +51,6 @@ pub fn train_run(
     run: &RunDir,
     resume: bool,
 ) -> Result<()> {
-    if matches!(method, Method::DpRgb | Method::DpRgbd | Method::DpTob) {
-        bail!(
-            "method {} is not built yet: the ResNet encoder does not drive the trainer so far",
-            method.name()
-        );
-    }
     let data = std::fs::canonicalize(data)
         .with_context(|| format!("{}: no such dataset", data.display()))?;
     let dataset = Dataset::open(&data)?;
