@@ -259,7 +259,7 @@ struct EdgeGroup {
 }
 
 /// Number of edge groups a leaf outline is split into for distance queries.
-const OUTLINE_GROUPS: usize = 4;
+const OUTLINE_GROUPS: usize = 7;
 
 /// Upper bound of the blade profile `2.2 s (1 − s)(1.3 − 0.6 s)` of
 /// [`leaf_half_width`] (its maximum is 0.56187 at s ≈ 0.43).

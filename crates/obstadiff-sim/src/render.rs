@@ -738,6 +738,48 @@ mod tests {
     }
 
     #[test]
+    fn coverage_masks_keep_every_pixel_a_primitive_can_hit() {
+        // Every (pixel, primitive) pair whose ray hits the primitive inside its box (the
+        // pairs the tile lists had before the masks) must still be a candidate.
+        let trial = crate::trials::trial("olg:4".parse().unwrap(), 3).unwrap();
+        let world = World::new(trial.scene());
+        let arm = crate::Sawyer::new();
+        let intr = Intrinsics::d455_at(64, 48);
+        for cam in [
+            arm.camera_pose(&arm.home()),
+            Pose::new(V3::new(0.4, 0.05, 0.25), forward_camera().rotation),
+        ] {
+            let tiles = Tiles::build(&world, &cam, &intr);
+            let rot = cam.rotation.to_rotation_matrix();
+            let mut hits = 0;
+            for j in 0..intr.height {
+                for i in 0..intr.width {
+                    let dc = intr.deproject(f64::from(i) + 0.5, f64::from(j) + 0.5, 1.0);
+                    let d = rot * dc.normalize();
+                    let list = &tiles.lists[((j / TILE) * tiles.cols + i / TILE) as usize];
+                    for id in 0..world.len() {
+                        let Some(hit) = world.solid(id).ray(&cam.position, &d, 1e-6, FAR) else {
+                            continue;
+                        };
+                        let p = cam.position + d * hit.t;
+                        let b = world.aabb(id);
+                        if (0..3).any(|k| p[k] < b.min[k] || p[k] > b.max[k]) {
+                            continue;
+                        }
+                        hits += 1;
+                        let kept = list.iter().any(|c| {
+                            c.id as usize == id
+                                && c.rows[(j % TILE) as usize] & (1 << (i % TILE)) != 0
+                        });
+                        assert!(kept, "pixel ({i}, {j}) lost primitive {id}");
+                    }
+                }
+            }
+            assert!(hits > 1000, "{hits}");
+        }
+    }
+
+    #[test]
     fn illumination_changes_rgb_only_and_noise_is_deterministic() {
         let trial = crate::trials::trial("tpg:3".parse().unwrap(), 5).unwrap();
         let mut scene = trial.scene();
