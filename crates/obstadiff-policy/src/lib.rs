@@ -12,7 +12,9 @@
 //! - U-Net: Diffusion Policy's `ConditionalUnet1D` (step embedding 128, kernel 5,
 //!   GroupNorm 8, FiLM scale + bias, unused finest skip), PyTorch-equivalent default
 //!   initialisation (uniform ±1/√fan_in) drawn from the device generator seeded by
-//!   `policy.seed`;
+//!   `policy.seed`; it runs channel-last with each convolution as one GEMM (same sums);
+//! - data: the training set stores images as `u8` (`round(255·v)`: TOB masks exact, depth
+//!   to 1/255) and decodes them per batch ([`data`]);
 //! - schedulers: diffusers' `squaredcos_cap_v2`, K = 100, ε-prediction, clip to `[−1, 1]`,
 //!   DDIM η = 0, `set_alpha_to_one`, leading timesteps; DDPM "fixed_small";
 //! - training: AdamW (1e-4, betas 0.95/0.999, eps 1e-8, wd 1e-6), cosine lr with 500
