@@ -5,10 +5,15 @@
 //! depth pixels inside the central crop of the box — `crop_fraction` of its width and of
 //! its height, same centre; a pixel is inside when its centre is (see [`crate::frame`]).
 //! A crop too small to contain any pixel centre uses the pixel under the box centre.
+//!
+//! With `target_pixels_only` (our addition; the paper counts every pixel of the crop),
+//! only the crop's pixels that the index map labels target take part: leaves in front of
+//! a partly hidden fruit then cannot pull `d` towards the camera. Without a target pixel
+//! in the crop the whole crop is used.
 
 use serde::{Deserialize, Serialize};
 
-use crate::frame::{BBox, DepthImage};
+use crate::frame::{BBox, DepthImage, IndexMap, label};
 use crate::{Error, Result};
 
 /// `(u, v)` in pixels of the RGB image, `d` in millimetres.
@@ -33,6 +38,8 @@ pub struct TargetStateParams {
     pub crop_fraction: f64,
     /// Percentile of the valid depths, in `[0, 100]`.
     pub percentile: f64,
+    /// Count only the crop's pixels labelled target (see the module docs). Off in the paper.
+    pub target_pixels_only: bool,
 }
 
 impl Default for TargetStateParams {
@@ -40,6 +47,7 @@ impl Default for TargetStateParams {
         Self {
             crop_fraction: 0.4,
             percentile: 20.0,
+            target_pixels_only: false,
         }
     }
 }
@@ -49,6 +57,17 @@ impl Default for TargetStateParams {
 pub fn target_state(
     depth: &DepthImage,
     target_box: Option<&BBox>,
+    params: &TargetStateParams,
+) -> Result<Option<TargetState>> {
+    labelled_target_state(depth, target_box, None, params)
+}
+
+/// [`target_state`] with the frame's index map, which `params.target_pixels_only` uses to
+/// keep the target's own pixels; it must have the depth image's size.
+pub fn labelled_target_state(
+    depth: &DepthImage,
+    target_box: Option<&BBox>,
+    labels: Option<&IndexMap>,
     params: &TargetStateParams,
 ) -> Result<Option<TargetState>> {
     if !(params.crop_fraction > 0.0 && params.crop_fraction <= 1.0) {
@@ -89,8 +108,23 @@ pub fn target_state(
         let r = (v.floor() as u32).min(h - 1);
         rows = r..r + 1;
     }
-    let mut values: Vec<f64> = rows
-        .flat_map(|y| cols.clone().map(move |x| (x, y)))
+    let pixels = || rows.clone().flat_map(|y| cols.clone().map(move |x| (x, y)));
+    let labels = match labels {
+        Some(l) if params.target_pixels_only => {
+            if l.dimensions() != (w, h) {
+                return Err(Error::InvalidValue(format!(
+                    "index map is {}×{}, depth image {w}×{h}",
+                    l.width(),
+                    l.height()
+                )));
+            }
+            let is_target = |&(x, y): &(u32, u32)| l.get_pixel(x, y).0[0] == label::TARGET;
+            pixels().any(|p| is_target(&p)).then_some(l)
+        }
+        _ => None,
+    };
+    let mut values: Vec<f64> = pixels()
+        .filter(|&(x, y)| labels.is_none_or(|l| l.get_pixel(x, y).0[0] == label::TARGET))
         .map(|(x, y)| depth.get_pixel(x, y).0[0])
         .filter(|&d| d != 0)
         .map(f64::from)
@@ -114,6 +148,44 @@ pub fn percentile(values: &mut [f64], p: f64) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn target_pixels_only_ignores_leaves_in_front_of_the_fruit() {
+        // 10×10 box over the whole image: the left half of the crop is a leaf at 300 mm,
+        // the right half the fruit at 600 mm.
+        let depth =
+            DepthImage::from_fn(10, 10, |x, _| image::Luma([if x < 5 { 300 } else { 600 }]));
+        let labels = IndexMap::from_fn(10, 10, |x, _| {
+            image::Luma([if x < 5 {
+                label::OBSTACLE
+            } else {
+                label::TARGET
+            }])
+        });
+        let b = BBox::new(0.0, 0.0, 10.0, 10.0);
+        let mut p = TargetStateParams {
+            crop_fraction: 1.0,
+            ..TargetStateParams::default()
+        };
+        let d = |p: &TargetStateParams, l| {
+            labelled_target_state(&depth, Some(&b), l, p)
+                .unwrap()
+                .unwrap()
+                .d
+        };
+        assert_eq!(d(&p, Some(&labels)), 300.0, "off: the paper's rule");
+        p.target_pixels_only = true;
+        assert_eq!(d(&p, Some(&labels)), 600.0);
+        assert_eq!(d(&p, None), 300.0, "no index map: the whole crop");
+        let no_target = IndexMap::new(10, 10);
+        assert_eq!(
+            d(&p, Some(&no_target)),
+            300.0,
+            "no target pixel: the whole crop"
+        );
+        let small = IndexMap::new(5, 5);
+        assert!(labelled_target_state(&depth, Some(&b), Some(&small), &p).is_err());
+    }
 
     #[test]
     fn percentile_matches_numpy_linear() {
@@ -183,7 +255,7 @@ mod tests {
         assert!(target_state(&depth, Some(&BBox::new(f32::NAN, 0.0, 1.0, 1.0)), &p).is_err());
         let bad = TargetStateParams {
             crop_fraction: 0.0,
-            percentile: 20.0,
+            ..TargetStateParams::default()
         };
         assert!(target_state(&depth, None, &bad).is_err());
     }

@@ -7,6 +7,8 @@
 //!   probability `miss_rate` — `novel_miss_rate` for the unseen green varieties — or when
 //!   no fruit pixel is visible, the target is missed;
 //! - each box edge moves by Gaussian jitter of `box_jitter_px` (`novel_box_jitter_px`);
+//! - the target mask is the visible fruit pixels inside the jittered box (MobileSAM
+//!   prompted with the box segments the fruit, not the leaves in front of it);
 //! - the obstacle mask is the obstacle pixels, eroded or dilated by a radius drawn
 //!   uniformly from `−mask_morph_px ..= mask_morph_px` (MobileSAM's ragged borders);
 //! - with probability `spurious_rate` a spurious obstacle blob of radius
@@ -139,9 +141,14 @@ impl SimDetector {
         let [x1, y1, x2, y2] = edges;
         let bbox = BBox::new(x1.min(x2), y1.min(y2), x1.max(x2), y1.max(y2));
         let bbox = bbox.clipped(seg.width(), seg.height())?;
+        let (cols, rows) = bbox.pixel_ranges();
+        let mask = IndexMap::from_fn(seg.width(), seg.height(), |x, y| {
+            let inside = cols.contains(&x) && rows.contains(&y);
+            image::Luma([u8::from(inside && seg.get_pixel(x, y).0[0] == label::TARGET) * 255])
+        });
         Some(Detection {
             bbox,
-            mask: None,
+            mask: Some(mask),
             score: 1.0,
         })
     }
@@ -276,6 +283,26 @@ mod tests {
             BBox::new(10.0, 5.0, 20.0, 15.0)
         );
         assert_eq!(dets.index_map(64, 48).unwrap(), seg);
+    }
+
+    #[test]
+    fn target_mask_leaves_out_the_leaf_in_front_of_the_fruit() {
+        let mut d = SimDetector::new(DetectorConfig::perfect(), false, 1).unwrap();
+        // A leaf over columns 13..16 splits the fruit: the box spans both halves.
+        let mut seg = scene();
+        for y in 0..20 {
+            for x in 13..16 {
+                seg.put_pixel(x, y, image::Luma([label::OBSTACLE]));
+            }
+        }
+        let dets = d.detect(&observation(seg.clone())).unwrap();
+        let target = dets.target.unwrap();
+        assert_eq!(target.bbox, BBox::new(10.0, 5.0, 20.0, 15.0));
+        let mask = target.mask.unwrap();
+        let masked = |x, y| mask.get_pixel(x, y).0[0] != 0;
+        assert!(masked(11, 6) && masked(18, 14));
+        assert!(!masked(14, 10), "the leaf is not the fruit");
+        assert_eq!(mask.pixels().filter(|p| p.0[0] != 0).count(), 70);
     }
 
     #[test]

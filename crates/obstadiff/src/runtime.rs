@@ -23,7 +23,7 @@ use obstadiff_core::switching::ReplayMode;
 use obstadiff_core::tob::DepthHoleFiller;
 use obstadiff_core::{
     BottleneckSwitch, Pose, ReplayLibrary, SwitchParams, TargetState, TargetStateParams, TobParams,
-    build_tob, target_state,
+    build_tob, labelled_target_state,
 };
 use serde::Serialize;
 
@@ -321,7 +321,8 @@ impl Perception {
         let seg = dets.index_map(w, h)?;
         let tob = build_tob(&seg, &depth, &self.tob)?;
         let target_box = dets.target.as_ref().map(|t| t.bbox);
-        let target_state = target_state(&depth, target_box.as_ref(), &self.target_state)?;
+        let target_state =
+            labelled_target_state(&depth, target_box.as_ref(), Some(&seg), &self.target_state)?;
         Ok(Perceived {
             seg,
             target_state,

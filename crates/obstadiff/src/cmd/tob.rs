@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, ensure};
 use obstadiff_core::detection::Detections;
 use obstadiff_core::frame::{check_same_size, read_depth, read_rgb};
-use obstadiff_core::{build_tob, target_state};
+use obstadiff_core::{build_tob, labelled_target_state};
 use serde_json::json;
 
 use crate::config::Config;
@@ -55,7 +55,7 @@ pub fn run(args: &TobArgs) -> Result<()> {
     let seg = dets.index_map(rgb.width(), rgb.height())?;
     let tob = build_tob(&seg, &depth, &cfg.tob)?;
     let target_box = dets.target.as_ref().map(|t| t.bbox);
-    let g = target_state(&depth, target_box.as_ref(), &cfg.target_state)?;
+    let g = labelled_target_state(&depth, target_box.as_ref(), Some(&seg), &cfg.target_state)?;
 
     let out = &args.out;
     npy::write_f32(&out.join("tob.npy"), &tob.shape(), &tob.data)?;
