@@ -8,8 +8,9 @@
 //!
 //! With `target_pixels_only` (our addition; the paper counts every pixel of the crop),
 //! only the crop's pixels that the index map labels target take part: leaves in front of
-//! a partly hidden fruit then cannot pull `d` towards the camera. Without a target pixel
-//! in the crop the whole crop is used.
+//! a partly hidden fruit then cannot pull `d` towards the camera. When no target pixel of
+//! the crop has a valid depth, the box's target pixels are used; when none has, there is
+//! no target state.
 
 use serde::{Deserialize, Serialize};
 
@@ -108,8 +109,9 @@ pub fn labelled_target_state(
         let r = (v.floor() as u32).min(h - 1);
         rows = r..r + 1;
     }
-    let pixels = || rows.clone().flat_map(|y| cols.clone().map(move |x| (x, y)));
-    let labels = match labels {
+    let valid = |(x, y): (u32, u32)| Some(depth.get_pixel(x, y).0[0]).filter(|&d| d != 0);
+    let crop_pixels = rows.flat_map(|y| cols.clone().map(move |x| (x, y)));
+    let mut values: Vec<f64> = match labels {
         Some(l) if params.target_pixels_only => {
             if l.dimensions() != (w, h) {
                 return Err(Error::InvalidValue(format!(
@@ -119,16 +121,24 @@ pub fn labelled_target_state(
                 )));
             }
             let is_target = |&(x, y): &(u32, u32)| l.get_pixel(x, y).0[0] == label::TARGET;
-            pixels().any(|p| is_target(&p)).then_some(l)
+            let in_crop: Vec<f64> = crop_pixels
+                .filter(is_target)
+                .filter_map(valid)
+                .map(f64::from)
+                .collect();
+            if in_crop.is_empty() {
+                let (bx, by) = bbox.pixel_ranges();
+                by.flat_map(|y| bx.clone().map(move |x| (x, y)))
+                    .filter(is_target)
+                    .filter_map(valid)
+                    .map(f64::from)
+                    .collect()
+            } else {
+                in_crop
+            }
         }
-        _ => None,
+        _ => crop_pixels.filter_map(valid).map(f64::from).collect(),
     };
-    let mut values: Vec<f64> = pixels()
-        .filter(|&(x, y)| labels.is_none_or(|l| l.get_pixel(x, y).0[0] == label::TARGET))
-        .map(|(x, y)| depth.get_pixel(x, y).0[0])
-        .filter(|&d| d != 0)
-        .map(f64::from)
-        .collect();
     Ok(percentile(&mut values, params.percentile).map(|d| TargetState { u, v, d }))
 }
 
@@ -177,11 +187,27 @@ mod tests {
         p.target_pixels_only = true;
         assert_eq!(d(&p, Some(&labels)), 600.0);
         assert_eq!(d(&p, None), 300.0, "no index map: the whole crop");
+        // The leaf covers the whole crop: the fruit pixels elsewhere in the box count.
+        let crop = TargetStateParams {
+            crop_fraction: 0.2,
+            ..p.clone()
+        };
+        let leaf_centre = IndexMap::from_fn(10, 10, |x, _| {
+            image::Luma([if x == 9 {
+                label::TARGET
+            } else {
+                label::OBSTACLE
+            }])
+        });
+        let on_leaf =
+            DepthImage::from_fn(10, 10, |x, _| image::Luma([if x == 9 { 600 } else { 300 }]));
+        let state = labelled_target_state(&on_leaf, Some(&b), Some(&leaf_centre), &crop).unwrap();
+        assert_eq!(state.unwrap().d, 600.0);
         let no_target = IndexMap::new(10, 10);
         assert_eq!(
-            d(&p, Some(&no_target)),
-            300.0,
-            "no target pixel: the whole crop"
+            labelled_target_state(&depth, Some(&b), Some(&no_target), &p).unwrap(),
+            None,
+            "no target pixel: no target state"
         );
         let small = IndexMap::new(5, 5);
         assert!(labelled_target_state(&depth, Some(&b), Some(&small), &p).is_err());
