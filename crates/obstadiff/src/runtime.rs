@@ -1,8 +1,8 @@
 //! The two-stage closed loop of §3.1 eq. (2) and §3.5, generic over the world, the
 //! detector and the alignment policy, so a real robot is one more [`Environment`].
 //!
-//! Every control step: hole-fill the depth, detect, build the TOB observation and the
-//! target state, push the frame into the `T_o`-step history, and evaluate the bottleneck
+//! Every control step: hole-fill the depth, detect, build the TOB observation (filled
+//! depth) and the target state (the sensor's raw depth), push the frame into the `T_o`-step history, and evaluate the bottleneck
 //! switch. While aligning, the policy predicts a `horizon`-step chunk and the runtime
 //! executes `n_action_steps` of it before re-planning (receding horizon). The executed
 //! slice is `chunk[T_o − 1 .. T_o − 1 + n_action_steps]`: the chunk is predicted for the
@@ -321,8 +321,14 @@ impl Perception {
         let seg = dets.index_map(w, h)?;
         let tob = build_tob(&seg, &depth, &self.tob)?;
         let target_box = dets.target.as_ref().map(|t| t.bbox);
-        let target_state =
-            labelled_target_state(&depth, target_box.as_ref(), Some(&seg), &self.target_state)?;
+        // The target depth reads the sensor's own pixels: a hole filled from an earlier
+        // frame may hold the leaf that stood there, which would make the fruit look close.
+        let target_state = labelled_target_state(
+            &obs.depth,
+            target_box.as_ref(),
+            Some(&seg),
+            &self.target_state,
+        )?;
         Ok(Perceived {
             seg,
             target_state,
