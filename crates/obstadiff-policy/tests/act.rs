@@ -17,6 +17,14 @@ use obstadiff_policy::data::quantize;
 use obstadiff_policy::resnet::ImageInput;
 use obstadiff_policy::{Error, TrainingSet};
 
+/// burn's device generator is process-global: tests that draw weights take turns, so each
+/// model comes from its own seed whatever else runs at the same time.
+static DEVICE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn device_turn() -> std::sync::MutexGuard<'static, ()> {
+    DEVICE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 const H: usize = 32;
 const W: usize = 32;
 const LEN: usize = 40;
@@ -40,6 +48,7 @@ fn tiny(h: usize, w: usize) -> ActConfig {
 
 #[test]
 fn forward_shapes_in_training_and_inference() {
+    let _turn = device_turn();
     let device = Device::flex();
     let config = tiny(64, 96); // 2×3 feature-map tokens
     let model = ActModel::new(&config, &device).unwrap();
@@ -59,6 +68,7 @@ fn forward_shapes_in_training_and_inference() {
 
 #[test]
 fn kl_is_zero_at_the_prior_and_grows_with_the_mean() {
+    let _turn = device_turn();
     let device = Device::flex();
     let zeros = Tensor::<2>::zeros([4, 32], &device);
     let kl: Vec<f32> = kl_divergence(zeros.clone(), zeros.clone())
@@ -79,6 +89,7 @@ fn kl_is_zero_at_the_prior_and_grows_with_the_mean() {
 /// and ResNet-18 (11 176 512 with 3 channels) — LeRobot's ACT has ≈ 51.6 M.
 #[test]
 fn full_size_act_parameter_count() {
+    let _turn = device_turn();
     let device = Device::flex();
     let (d, ff, l, chunk) = (512usize, 3200usize, 32usize, 16usize);
     let mha = 4 * (d * d + d);
@@ -121,6 +132,7 @@ fn unit_normalizer() -> ActNormalizer {
 
 #[test]
 fn saved_weights_are_the_loaded_weights() {
+    let _turn = device_turn();
     let device = Device::flex();
     let config = tiny(H, W);
     let model = ActModel::new(&config, &device).unwrap().map(&mut Shift);
@@ -237,6 +249,7 @@ const RUN_FILES: [&str; 7] = [
 #[test]
 #[ignore = "slow (1600 optimiser steps)"]
 fn tiny_act_overfits_two_demonstrations() {
+    let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
     let config = ActConfig {
         dropout: 0.0,
@@ -275,6 +288,7 @@ fn tiny_act_overfits_two_demonstrations() {
 /// continues the log, a changed config is named.
 #[test]
 fn training_falls_writes_its_files_and_resumes() {
+    let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
     let config = tiny(H, W);
     let data = demos();
@@ -303,6 +317,7 @@ fn training_falls_writes_its_files_and_resumes() {
 /// ACT(RGB): a three-channel training set and an RGB policy input.
 #[test]
 fn act_rgb_trains_on_a_three_channel_set_and_predicts_from_rgb_frames() {
+    let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
     let config = ActConfig {
         image_input: ImageInput::Rgb,

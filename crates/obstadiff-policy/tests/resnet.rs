@@ -13,10 +13,19 @@ use obstadiff_policy::resnet::{
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+/// burn's device generator is process-global: tests that draw weights take turns, so each
+/// model comes from its own seed whatever else runs at the same time.
+static DEVICE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn device_turn() -> std::sync::MutexGuard<'static, ()> {
+    DEVICE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// torchvision's resnet18 has 11 689 512 parameters, 513 000 of them in `fc`; GroupNorm has
 /// the same two per channel as BatchNorm. Four input channels add 64·7·7 to conv1.
 #[test]
 fn resnet18_has_torchvision_parameter_count() {
+    let _turn = device_turn();
     let device = Device::flex();
     let rgb = Resnet18::new(ResnetConfig::resnet18(3), &device).unwrap();
     assert_eq!(rgb.num_params(), 11_689_512 - 513_000);
@@ -26,6 +35,7 @@ fn resnet18_has_torchvision_parameter_count() {
 
 #[test]
 fn resnet18_feature_map_and_pooled_shapes() {
+    let _turn = device_turn();
     let device = Device::flex();
     for (channels, h, w, fh, fw) in [(3, 64, 64, 2, 2), (4, 96, 128, 3, 4)] {
         let net = Resnet18::new(ResnetConfig::resnet18(channels), &device).unwrap();
@@ -42,6 +52,7 @@ fn resnet18_feature_map_and_pooled_shapes() {
 
 #[test]
 fn dp_condition_is_two_steps_of_512_plus_pose() {
+    let _turn = device_turn();
     let device = Device::flex();
     let config = ResnetConfig::resnet18(3);
     let enc = ObsEncoder::Resnet(DpResnetEncoder::new(config, &device).unwrap());
@@ -69,6 +80,7 @@ fn ramp(n: usize, c: usize, h: usize, w: usize, device: &Device) -> Tensor<4> {
 
 #[test]
 fn crops_are_seeded_and_cut_the_right_window() {
+    let _turn = device_turn();
     assert_eq!(crop_size(240, 320, CROP_RATIO), (216, 288));
     assert_eq!(crop_size(96, 128, CROP_RATIO), (86, 115));
     assert_eq!(center_crop_offset((10, 12), (8, 8)), (1, 2));
@@ -120,6 +132,7 @@ fn crops_are_seeded_and_cut_the_right_window() {
 
 #[test]
 fn image_inputs_select_and_resize_channels() {
+    let _turn = device_turn();
     let (h, w) = (4, 6);
     let mut tob = Tob {
         height: h as u32,
@@ -158,6 +171,7 @@ fn image_inputs_select_and_resize_channels() {
 
 #[test]
 fn structured_encoder_ignores_the_crop_and_resnet_crops_randomly() {
+    let _turn = device_turn();
     use obstadiff_policy::encoder::{EncoderConfig, StructuredObsEncoder};
     let device = Device::flex();
     let structured = ObsEncoder::Structured(StructuredObsEncoder::new(
@@ -203,6 +217,7 @@ fn structured_encoder_ignores_the_crop_and_resnet_crops_randomly() {
 /// The 1038-D DP condition plugs into the existing conditional U-Net unchanged.
 #[test]
 fn dp_condition_drives_the_unet() {
+    let _turn = device_turn();
     use obstadiff_policy::unet::{ConditionalUnet1d, UnetConfig};
     let device = Device::flex();
     let enc = ObsEncoder::Resnet(DpResnetEncoder::new(ResnetConfig::resnet18(4), &device).unwrap());
@@ -234,6 +249,7 @@ fn dp_condition_drives_the_unet() {
 /// before the seam still load.
 #[test]
 fn enum_seam_keeps_checkpoint_names() {
+    let _turn = device_turn();
     use burn::store::{ModuleSnapshot, SafetensorsStore};
     use obstadiff_policy::encoder::{EncoderConfig, StructuredObsEncoder};
     #[derive(Module, Debug)]
@@ -271,6 +287,7 @@ fn enum_seam_keeps_checkpoint_names() {
 /// the loaded policy plans from RGB-D frames (RGB resized from the camera, TOB depth).
 #[test]
 fn dp_rgbd_trains_one_epoch_and_plans_from_frames() {
+    let _turn = device_turn();
     use obstadiff_core::policy::{ObsHistory, Policy};
     use obstadiff_policy::config::EncoderKind;
     use obstadiff_policy::data::quantize;
