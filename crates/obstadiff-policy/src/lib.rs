@@ -43,6 +43,7 @@ pub mod normalizer;
 pub mod plot;
 pub mod policy;
 pub mod resnet;
+mod resume;
 pub mod scheduler;
 pub mod speed;
 pub mod train;

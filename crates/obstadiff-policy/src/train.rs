@@ -42,6 +42,7 @@ use crate::model::{Batch, DiffusionModel};
 use crate::normalizer::{MinMax, Normalizer};
 use crate::plot::plot_losses;
 use crate::resnet::Crop;
+use crate::resume::{read_resume, write_resume};
 use crate::scheduler::NoiseSchedule;
 use crate::{Error, Result};
 
@@ -179,7 +180,8 @@ fn evaluate(
     Ok(sum / n.max(1) as f64)
 }
 
-fn write_log(path: &Path, log: &[EpochLog]) -> Result<()> {
+/// `train_log.csv`, one row per epoch (both trainers).
+pub(crate) fn write_log(path: &Path, log: &[EpochLog]) -> Result<()> {
     let mut s = String::from("epoch,step,train_loss,val_loss,lr,samples_per_s\n");
     for r in log {
         let val = r.val_loss.map_or(String::new(), |v| format!("{v:.6e}"));
@@ -281,22 +283,10 @@ pub fn train(
 
     let resume_path = out_dir.join("resume.bin");
     if resume && resume_path.exists() {
-        let bytes = std::fs::read(&resume_path).map_err(|e| Error::io(&resume_path, e))?;
-        let bad = |m: &str| Error::checkpoint(&resume_path, m);
-        if bytes.get(..16) != Some(&RESUME_MAGIC[..]) {
-            return Err(bad("not a resume file"));
-        }
-        let n = u64::from_le_bytes(
-            bytes
-                .get(16..24)
-                .ok_or_else(|| bad("truncated"))?
-                .try_into()
-                .unwrap_or([0; 8]),
-        ) as usize;
-        let header = bytes
-            .get(24..24 + n)
-            .ok_or_else(|| bad("truncated header"))?;
-        let state: ResumeState = serde_json::from_slice(header).map_err(|e| bad(&e.to_string()))?;
+        let (state, blobs) =
+            read_resume::<ResumeState>(&resume_path, RESUME_MAGIC, "a resume file", |s| {
+                s.blob_sizes.to_vec()
+            })?;
         if let Some(m) = crate::checkpoint::config_mismatch(&state.policy, policy) {
             return Err(Error::ConfigMismatch {
                 path: resume_path.clone(),
@@ -309,21 +299,11 @@ pub fn train(
                 mismatch: m,
             });
         }
-        let mut off = 24 + n;
-        let mut blobs = Vec::new();
-        for size in state.blob_sizes {
-            blobs.push(
-                bytes
-                    .get(off..off + size)
-                    .ok_or_else(|| bad("truncated blob"))?,
-            );
-            off += size;
-        }
-        model = load_record(&resume_path, model, blobs[0])?;
-        ema.model = load_record(&resume_path, ema.model, blobs[1])?;
+        model = load_record(&resume_path, model, &blobs[0])?;
+        ema.model = load_record(&resume_path, ema.model, &blobs[1])?;
         ema.updates = state.ema_updates;
         optim = optim
-            .from_bytes(Bytes::from_bytes_vec(blobs[2].to_vec()))
+            .from_bytes(Bytes::from_bytes_vec(blobs[2].clone()))
             .map_err(|e| Error::checkpoint(&resume_path, format!("optimiser state: {e:?}")))?;
         normalizer = state.normalizer;
         step = state.step;
@@ -464,16 +444,7 @@ pub fn train(
             log: log.clone(),
             blob_sizes: blobs.each_ref().map(|b| b.len()),
         };
-        let header = serde_json::to_vec(&state).map_err(|e| Error::Data(e.to_string()))?;
-        let mut file =
-            Vec::with_capacity(24 + header.len() + blobs.iter().map(Vec::len).sum::<usize>());
-        file.extend_from_slice(RESUME_MAGIC);
-        file.extend_from_slice(&(header.len() as u64).to_le_bytes());
-        file.extend_from_slice(&header);
-        for b in &blobs {
-            file.extend_from_slice(b);
-        }
-        write_atomic(&resume_path, &file)?;
+        write_resume(&resume_path, RESUME_MAGIC, &state, &blobs)?;
         save_checkpoint(&last_path, &ema.model, &meta)?;
         write_log(&out_dir.join("train_log.csv"), &log)?;
         let train_curve: Vec<f64> = log.iter().map(|r| r.train_loss).collect();

@@ -34,7 +34,8 @@ use super::data::{ActBatch, ActNormalizer, Demonstrations, make_batch};
 use super::model::ActModel;
 use crate::config::POSE_DIM;
 use crate::plot::plot_losses;
-use crate::train::{EpochLog, TrainReport};
+use crate::resume::{read_resume, write_resume};
+use crate::train::{EpochLog, TrainReport, write_log};
 use crate::{Error, Result};
 
 const RESUME_MAGIC: &[u8; 16] = b"OBSTADIFF-ACTRES";
@@ -113,19 +114,6 @@ fn evaluate<D: Demonstrations + ?Sized>(
     Ok(sum / n.max(1) as f64)
 }
 
-fn write_log(path: &Path, log: &[EpochLog]) -> Result<()> {
-    let mut s = String::from("epoch,step,train_loss,val_loss,lr,samples_per_s\n");
-    for r in log {
-        let val = r.val_loss.map_or(String::new(), |v| format!("{v:.6e}"));
-        s.push_str(&format!(
-            "{},{},{:.6e},{},{:.6e},{:.2}\n",
-            r.epoch, r.step, r.train_loss, val, r.lr, r.samples_per_s
-        ));
-    }
-    write_atomic(path, s.as_bytes())?;
-    Ok(())
-}
-
 fn record_bytes(model: ActModel) -> Result<Vec<u8>> {
     Ok(model
         .into_record()
@@ -144,33 +132,6 @@ fn train_mismatch(stored: &ActTrainConfig, now: &ActTrainConfig) -> Option<Strin
     };
     (strip(stored) != strip(now))
         .then(|| format!("act train config differs: resume.bin has {stored:?}, config is {now:?}"))
-}
-
-/// Splits `resume.bin` into its state and the model and optimiser blobs.
-fn read_resume(path: &Path) -> Result<(ResumeState, Vec<u8>, Vec<u8>)> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let bad = |m: &str| Error::checkpoint(path, m);
-    if bytes.get(..16) != Some(&RESUME_MAGIC[..]) {
-        return Err(bad("not an ACT resume file"));
-    }
-    let n = bytes
-        .get(16..24)
-        .and_then(|b| b.try_into().ok())
-        .map(|b| u64::from_le_bytes(b) as usize)
-        .ok_or_else(|| bad("truncated"))?;
-    let header = bytes
-        .get(24..24 + n)
-        .ok_or_else(|| bad("truncated header"))?;
-    let state: ResumeState = serde_json::from_slice(header).map_err(|e| bad(&e.to_string()))?;
-    let [a, b] = state.blob_sizes;
-    let start = 24 + n;
-    let model = bytes
-        .get(start..start + a)
-        .ok_or_else(|| bad("truncated"))?;
-    let optim = bytes
-        .get(start + a..start + a + b)
-        .ok_or_else(|| bad("truncated"))?;
-    Ok((state.clone(), model.to_vec(), optim.to_vec()))
 }
 
 /// Trains ACT on `data` and writes checkpoints, the log and the loss plot to `out_dir`.
@@ -225,7 +186,13 @@ pub fn train_act<D: Demonstrations + ?Sized>(
 
     let resume_path = out_dir.join("resume.bin");
     if resume && resume_path.exists() {
-        let (state, model_blob, optim_blob) = read_resume(&resume_path)?;
+        let (state, blobs) =
+            read_resume::<ResumeState>(&resume_path, RESUME_MAGIC, "an ACT resume file", |s| {
+                s.blob_sizes.to_vec()
+            })?;
+        let [model_blob, optim_blob]: [Vec<u8>; 2] = blobs
+            .try_into()
+            .map_err(|_| Error::checkpoint(&resume_path, "expected two blobs"))?;
         let mismatch = act_config_mismatch(&state.config, config)
             .or_else(|| train_mismatch(&state.train, train));
         if let Some(mismatch) = mismatch {
@@ -383,13 +350,7 @@ pub fn train_act<D: Demonstrations + ?Sized>(
             log: log.clone(),
             blob_sizes: blobs.each_ref().map(|b| b.len()),
         };
-        let header = serde_json::to_vec(&state).map_err(|e| Error::Data(e.to_string()))?;
-        let mut file = Vec::with_capacity(24 + header.len() + blobs[0].len() + blobs[1].len());
-        file.extend_from_slice(RESUME_MAGIC);
-        file.extend_from_slice(&(header.len() as u64).to_le_bytes());
-        file.extend_from_slice(&header);
-        blobs.iter().for_each(|b| file.extend_from_slice(b));
-        write_atomic(&resume_path, &file)?;
+        write_resume(&resume_path, RESUME_MAGIC, &state, &blobs)?;
         save_act_checkpoint(&last_path, &eval_model, &meta)?;
         write_log(&out_dir.join("train_log.csv"), &log)?;
         let train_curve: Vec<f64> = log.iter().map(|r| r.train_loss).collect();
