@@ -62,8 +62,11 @@ pub fn save_checkpoint(path: &Path, model: &DiffusionModel, meta: &CheckpointMet
     Ok(())
 }
 
-/// Parses the metadata of safetensors `bytes` (the JSON header's `__metadata__`).
-pub fn read_meta(path: &Path, bytes: &[u8]) -> Result<CheckpointMeta> {
+/// The JSON header's `__metadata__` of safetensors `bytes` (both kinds of checkpoint).
+pub(crate) fn safetensors_metadata(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<serde_json::Map<String, serde_json::Value>> {
     let bad = |m: String| Error::checkpoint(path, m);
     let n = bytes
         .get(..8)
@@ -72,11 +75,18 @@ pub fn read_meta(path: &Path, bytes: &[u8]) -> Result<CheckpointMeta> {
     let header = bytes
         .get(8..8usize.saturating_add(n))
         .ok_or_else(|| bad(format!("header of {n} bytes is truncated")))?;
-    let header: serde_json::Value =
+    let mut header: serde_json::Value =
         serde_json::from_slice(header).map_err(|e| bad(format!("header is not JSON: {e}")))?;
-    let meta = header
-        .get("__metadata__")
-        .ok_or_else(|| bad("no __metadata__ (not an obstadiff checkpoint)".into()))?;
+    match header.get_mut("__metadata__").map(serde_json::Value::take) {
+        Some(serde_json::Value::Object(meta)) => Ok(meta),
+        _ => Err(bad("no __metadata__ (not an obstadiff checkpoint)".into())),
+    }
+}
+
+/// Parses the metadata of safetensors `bytes` (the JSON header's `__metadata__`).
+pub fn read_meta(path: &Path, bytes: &[u8]) -> Result<CheckpointMeta> {
+    let bad = |m: String| Error::checkpoint(path, m);
+    let meta = safetensors_metadata(path, bytes)?;
     let get = |key: &str| meta.get(key).and_then(|v| v.as_str());
     let policy_text = get(KEY_POLICY).ok_or_else(|| bad(format!("metadata lacks {KEY_POLICY}")))?;
     let policy: PolicyConfig =
@@ -99,14 +109,24 @@ pub fn read_meta(path: &Path, bytes: &[u8]) -> Result<CheckpointMeta> {
 
 /// The fields of two policy configs that differ, as `key: checkpoint A, config B`.
 pub fn config_mismatch(stored: &PolicyConfig, expected: &PolicyConfig) -> Option<String> {
-    let table = |c: &PolicyConfig| toml::Table::try_from(c).unwrap_or_default();
+    section_mismatch("policy", stored, expected)
+}
+
+/// The keys of two configs of section `section` that differ, as
+/// `section.key: checkpoint A, config B`; `None` when they agree.
+pub(crate) fn section_mismatch<T: serde::Serialize>(
+    section: &str,
+    stored: &T,
+    expected: &T,
+) -> Option<String> {
+    let table = |c: &T| toml::Table::try_from(c).unwrap_or_default();
     let (a, b) = (table(stored), table(expected));
     let diffs: Vec<String> = b
         .iter()
         .filter(|(k, v)| a.get(*k) != Some(*v))
         .map(|(k, v)| {
             let got = a.get(k).map_or("(missing)".to_string(), |x| x.to_string());
-            format!("policy.{k}: checkpoint {got}, config {v}")
+            format!("{section}.{k}: checkpoint {got}, config {v}")
         })
         .collect();
     (!diffs.is_empty()).then(|| diffs.join("; "))

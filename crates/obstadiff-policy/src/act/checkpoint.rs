@@ -12,6 +12,7 @@ use obstadiff_core::config::write_atomic;
 use super::config::{ActConfig, ActTrainConfig};
 use super::data::ActNormalizer;
 use super::model::ActModel;
+use crate::checkpoint::{safetensors_metadata, section_mismatch};
 use crate::{Error, Result};
 
 const KEY_CONFIG: &str = "obstadiff.act_config";
@@ -58,20 +59,9 @@ pub fn save_act_checkpoint(path: &Path, model: &ActModel, meta: &ActMeta) -> Res
 /// The `__metadata__` of safetensors `bytes`.
 fn read_meta(path: &Path, bytes: &[u8]) -> Result<ActMeta> {
     let bad = |m: String| Error::checkpoint(path, m);
-    let n = bytes
-        .get(..8)
-        .and_then(|b| b.try_into().ok())
-        .map(|b| u64::from_le_bytes(b) as usize)
-        .ok_or_else(|| bad("shorter than a safetensors header".into()))?;
-    let header = bytes
-        .get(8..8usize.saturating_add(n))
-        .ok_or_else(|| bad(format!("header of {n} bytes is truncated")))?;
-    let header: serde_json::Value =
-        serde_json::from_slice(header).map_err(|e| bad(format!("header is not JSON: {e}")))?;
+    let meta = safetensors_metadata(path, bytes)?;
     let get = |key: &str| {
-        header
-            .get("__metadata__")
-            .and_then(|m| m.get(key))
+        meta.get(key)
             .and_then(|v| v.as_str())
             .ok_or_else(|| bad(format!("metadata lacks {key} (not an ACT checkpoint)")))
     };
@@ -93,17 +83,7 @@ fn read_meta(path: &Path, bytes: &[u8]) -> Result<ActMeta> {
 
 /// The keys of two ACT configs that differ, as `key: checkpoint A, config B`.
 pub fn act_config_mismatch(stored: &ActConfig, expected: &ActConfig) -> Option<String> {
-    let table = |c: &ActConfig| toml::Table::try_from(c).unwrap_or_default();
-    let (a, b) = (table(stored), table(expected));
-    let diffs: Vec<String> = b
-        .iter()
-        .filter(|(k, v)| a.get(*k) != Some(*v))
-        .map(|(k, v)| {
-            let got = a.get(k).map_or("(missing)".to_string(), |x| x.to_string());
-            format!("act.{k}: checkpoint {got}, config {v}")
-        })
-        .collect();
-    (!diffs.is_empty()).then(|| diffs.join("; "))
+    section_mismatch("act", stored, expected)
 }
 
 /// A model built from the checkpoint's own config, after checking it against `expected`.
