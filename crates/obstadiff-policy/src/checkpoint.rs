@@ -1,47 +1,144 @@
-//! Checkpoints: one safetensors file with the EMA weights, whose header metadata holds the
-//! resolved `[policy]` (and `[train]`) config as TOML and the normaliser statistics as JSON,
-//! so the file alone rebuilds the policy and stays loadable by any safetensors reader.
-//! Writes are atomic (temporary file + rename).
+//! Checkpoints: one safetensors file with the weights, whose header metadata holds the
+//! resolved config (and training config) as TOML and the normaliser statistics as JSON, so
+//! the file alone rebuilds the policy and stays loadable by any safetensors reader. Both
+//! kinds — the diffusion policies' (`[policy]`, [`DiffusionModel`]) and ACT's (`[act]`,
+//! [`ActModel`](crate::act::ActModel)) — are written and read by the same functions here,
+//! keyed by their config type through [`CheckpointKind`]. Writes are atomic (temporary
+//! file + rename).
 //!
 //! Tensor names are burn's module paths (`unet.down.0.res1.block1.conv.weight`), written
-//! without the encoder enum's variant (`encoder.masks…`, `encoder.backbone…`), so ObstaDiff
-//! checkpoints from before the [`ObsEncoder`](crate::resnet::ObsEncoder) seam load; Linear
-//! weights are stored `[in, out]` as burn holds them (PyTorch's `nn.Linear` is `[out, in]`).
+//! without enum variants (`encoder.masks…`, `encoder.backbone…`), so ObstaDiff checkpoints
+//! from before the [`ObsEncoder`](crate::resnet::ObsEncoder) seam load; Linear weights are
+//! stored `[in, out]` as burn holds them (PyTorch's `nn.Linear` is `[out, in]`). A loaded
+//! network is in inference mode (`Module::valid`: dropout off).
 
+use std::fmt::Debug;
 use std::path::Path;
 
+use burn::module::Module;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
 use obstadiff_core::config::write_atomic;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 
 use crate::config::{PolicyConfig, TrainConfig};
 use crate::model::DiffusionModel;
 use crate::normalizer::Normalizer;
 use crate::{Error, Result};
 
-const KEY_POLICY: &str = "obstadiff.policy_config";
-const KEY_TRAIN: &str = "obstadiff.train_config";
-const KEY_NORMALIZER: &str = "obstadiff.normalizer";
+/// One kind of checkpoint, named by the config type that describes its network.
+pub trait CheckpointKind: Clone + Debug + PartialEq + Serialize + DeserializeOwned {
+    /// The network the config builds.
+    type Model: Module + Debug;
+    /// The training config stored beside it.
+    type Train: Clone + Debug + PartialEq + Serialize + DeserializeOwned;
+    /// The normaliser of its inputs and outputs.
+    type Normalizer: Clone + Debug + PartialEq + Serialize + DeserializeOwned;
+    /// The config section that mismatch messages name (`policy.down_dims: …`).
+    const SECTION: &'static str;
+    /// Header keys of the config, the training config and the normaliser.
+    const KEYS: [&'static str; 3];
+    /// Added to "metadata lacks KEY" when a key is missing.
+    const MISSING_HINT: &'static str;
+
+    fn validate_config(&self) -> Result<()>;
+    fn validate_normalizer(normalizer: &Self::Normalizer) -> Result<()>;
+    /// A freshly initialised network for this config, for the checkpoint at `path`.
+    fn build(&self, path: &Path, device: &Device) -> Result<Self::Model>;
+}
+
+impl CheckpointKind for PolicyConfig {
+    type Model = DiffusionModel;
+    type Train = TrainConfig;
+    type Normalizer = Normalizer;
+    const SECTION: &'static str = "policy";
+    const KEYS: [&'static str; 3] = [
+        "obstadiff.policy_config",
+        "obstadiff.train_config",
+        "obstadiff.normalizer",
+    ];
+    const MISSING_HINT: &'static str = "";
+
+    fn validate_config(&self) -> Result<()> {
+        self.validate()
+    }
+
+    fn validate_normalizer(normalizer: &Normalizer) -> Result<()> {
+        normalizer.validate()
+    }
+
+    fn build(&self, path: &Path, device: &Device) -> Result<DiffusionModel> {
+        self.validate()
+            .map_err(|e| Error::checkpoint(path, e.to_string()))?;
+        DiffusionModel::new(self, device).map_err(|e| Error::checkpoint(path, e.to_string()))
+    }
+}
 
 /// What a checkpoint's metadata holds.
 #[derive(Clone, Debug, PartialEq)]
-pub struct CheckpointMeta {
-    pub policy: PolicyConfig,
-    pub train: Option<TrainConfig>,
-    pub normalizer: Normalizer,
+pub struct Meta<C: CheckpointKind> {
+    pub config: C,
+    pub train: Option<C::Train>,
+    pub normalizer: C::Normalizer,
+}
+
+/// The metadata of a diffusion-policy checkpoint.
+pub type CheckpointMeta = Meta<PolicyConfig>;
+
+/// A trained network ready for inference: the weights on their device with the config and
+/// normaliser they were trained with (what both policies hold).
+#[derive(Debug)]
+pub struct Trained<C: CheckpointKind> {
+    pub model: C::Model,
+    pub config: C,
+    pub normalizer: C::Normalizer,
+    pub device: Device,
+}
+
+impl<C: CheckpointKind> Trained<C> {
+    /// Checks `config` and `normalizer`; `model` must live on `device` without autodiff.
+    pub fn new(
+        model: C::Model,
+        config: C,
+        normalizer: C::Normalizer,
+        device: Device,
+    ) -> Result<Self> {
+        config.validate_config()?;
+        C::validate_normalizer(&normalizer)?;
+        Ok(Self {
+            model,
+            config,
+            normalizer,
+            device,
+        })
+    }
+
+    /// Loads a checkpoint on the flex CPU device; with `expected`, a config that differs
+    /// from the checkpoint's is an error naming the differing keys.
+    pub fn load(path: &Path, expected: Option<&C>) -> Result<Self> {
+        let device = Device::flex();
+        let (model, meta) = load_checkpoint(path, expected, &device)?;
+        Self::new(model, meta.config, meta.normalizer, device)
+    }
+}
+
+fn to_toml<T: Serialize>(value: &T) -> Result<String> {
+    toml::to_string(value).map_err(|e| Error::Config(e.to_string()))
 }
 
 /// Safetensors bytes of `model` with the metadata in the header.
-pub fn checkpoint_bytes(model: &DiffusionModel, meta: &CheckpointMeta) -> Result<Vec<u8>> {
+pub fn checkpoint_bytes<C: CheckpointKind>(model: &C::Model, meta: &Meta<C>) -> Result<Vec<u8>> {
+    let [key_config, key_train, key_normalizer] = C::KEYS;
     let mut store = SafetensorsStore::from_bytes(None)
         .skip_enum_variants(true)
-        .metadata(KEY_POLICY, to_toml(&meta.policy)?)
+        .metadata(key_config, to_toml(&meta.config)?)
         .metadata(
-            KEY_NORMALIZER,
+            key_normalizer,
             serde_json::to_string(&meta.normalizer).map_err(|e| Error::Data(e.to_string()))?,
         );
     if let Some(train) = &meta.train {
-        store = store.metadata(KEY_TRAIN, to_toml(train)?);
+        store = store.metadata(key_train, to_toml(train)?);
     }
     model
         .save_into(&mut store)
@@ -51,19 +148,18 @@ pub fn checkpoint_bytes(model: &DiffusionModel, meta: &CheckpointMeta) -> Result
         .map_err(|e| Error::Data(format!("serialising weights: {e}")))
 }
 
-fn to_toml<T: serde::Serialize>(value: &T) -> Result<String> {
-    toml::to_string(value).map_err(|e| Error::Config(e.to_string()))
-}
-
 /// Writes a checkpoint atomically.
-pub fn save_checkpoint(path: &Path, model: &DiffusionModel, meta: &CheckpointMeta) -> Result<()> {
-    let bytes = checkpoint_bytes(model, meta)?;
-    write_atomic(path, &bytes)?;
+pub fn save_checkpoint<C: CheckpointKind>(
+    path: &Path,
+    model: &C::Model,
+    meta: &Meta<C>,
+) -> Result<()> {
+    write_atomic(path, &checkpoint_bytes(model, meta)?)?;
     Ok(())
 }
 
-/// The JSON header's `__metadata__` of safetensors `bytes` (both kinds of checkpoint).
-pub(crate) fn safetensors_metadata(
+/// The JSON header's `__metadata__` of safetensors `bytes`.
+fn safetensors_metadata(
     path: &Path,
     bytes: &[u8],
 ) -> Result<serde_json::Map<String, serde_json::Value>> {
@@ -84,76 +180,63 @@ pub(crate) fn safetensors_metadata(
 }
 
 /// Parses the metadata of safetensors `bytes` (the JSON header's `__metadata__`).
-pub fn read_meta(path: &Path, bytes: &[u8]) -> Result<CheckpointMeta> {
+fn read_meta<C: CheckpointKind>(path: &Path, bytes: &[u8]) -> Result<Meta<C>> {
     let bad = |m: String| Error::checkpoint(path, m);
+    let [key_config, key_train, key_normalizer] = C::KEYS;
     let meta = safetensors_metadata(path, bytes)?;
     let get = |key: &str| meta.get(key).and_then(|v| v.as_str());
-    let policy_text = get(KEY_POLICY).ok_or_else(|| bad(format!("metadata lacks {KEY_POLICY}")))?;
-    let policy: PolicyConfig =
-        toml::from_str(policy_text).map_err(|e| bad(format!("{KEY_POLICY}: {e}")))?;
-    let train = match get(KEY_TRAIN) {
-        Some(t) => Some(toml::from_str(t).map_err(|e| bad(format!("{KEY_TRAIN}: {e}")))?),
+    let require =
+        |key: &str| get(key).ok_or_else(|| bad(format!("metadata lacks {key}{}", C::MISSING_HINT)));
+    let config: C =
+        toml::from_str(require(key_config)?).map_err(|e| bad(format!("{key_config}: {e}")))?;
+    let train = match get(key_train) {
+        Some(t) => Some(toml::from_str(t).map_err(|e| bad(format!("{key_train}: {e}")))?),
         None => None,
     };
-    let norm_text =
-        get(KEY_NORMALIZER).ok_or_else(|| bad(format!("metadata lacks {KEY_NORMALIZER}")))?;
-    let normalizer: Normalizer =
-        serde_json::from_str(norm_text).map_err(|e| bad(format!("{KEY_NORMALIZER}: {e}")))?;
-    normalizer.validate().map_err(|e| bad(e.to_string()))?;
-    Ok(CheckpointMeta {
-        policy,
+    let normalizer: C::Normalizer = serde_json::from_str(require(key_normalizer)?)
+        .map_err(|e| bad(format!("{key_normalizer}: {e}")))?;
+    C::validate_normalizer(&normalizer).map_err(|e| bad(e.to_string()))?;
+    Ok(Meta {
+        config,
         train,
         normalizer,
     })
 }
 
-/// The fields of two policy configs that differ, as `key: checkpoint A, config B`.
-pub fn config_mismatch(stored: &PolicyConfig, expected: &PolicyConfig) -> Option<String> {
-    section_mismatch("policy", stored, expected)
-}
-
-/// The keys of two configs of section `section` that differ, as
-/// `section.key: checkpoint A, config B`; `None` when they agree.
-pub(crate) fn section_mismatch<T: serde::Serialize>(
-    section: &str,
-    stored: &T,
-    expected: &T,
-) -> Option<String> {
-    let table = |c: &T| toml::Table::try_from(c).unwrap_or_default();
+/// The keys of two configs that differ, as `section.key: checkpoint A, config B`; `None`
+/// when they agree.
+pub fn config_mismatch<C: CheckpointKind>(stored: &C, expected: &C) -> Option<String> {
+    let table = |c: &C| toml::Table::try_from(c).unwrap_or_default();
     let (a, b) = (table(stored), table(expected));
     let diffs: Vec<String> = b
         .iter()
         .filter(|(k, v)| a.get(*k) != Some(*v))
         .map(|(k, v)| {
             let got = a.get(k).map_or("(missing)".to_string(), |x| x.to_string());
-            format!("{section}.{k}: checkpoint {got}, config {v}")
+            format!("{}.{k}: checkpoint {got}, config {v}", C::SECTION)
         })
         .collect();
     (!diffs.is_empty()).then(|| diffs.join("; "))
 }
 
-/// Loads weights into a model built from `bytes`' own config, after checking that config
+/// Loads weights into a network built from `bytes`' own config, after checking that config
 /// against `expected` when one is given.
-pub fn model_from_bytes(
+pub fn model_from_bytes<C: CheckpointKind>(
     path: &Path,
     bytes: Vec<u8>,
-    expected: Option<&PolicyConfig>,
+    expected: Option<&C>,
     device: &Device,
-) -> Result<(DiffusionModel, CheckpointMeta)> {
-    let meta = read_meta(path, &bytes)?;
+) -> Result<(C::Model, Meta<C>)> {
+    let meta = read_meta::<C>(path, &bytes)?;
     if let Some(expected) = expected
-        && let Some(mismatch) = config_mismatch(&meta.policy, expected)
+        && let Some(mismatch) = config_mismatch(&meta.config, expected)
     {
         return Err(Error::ConfigMismatch {
             path: path.to_path_buf(),
             mismatch,
         });
     }
-    meta.policy
-        .validate()
-        .map_err(|e| Error::checkpoint(path, e.to_string()))?;
-    let mut model = DiffusionModel::new(&meta.policy, device)
-        .map_err(|e| Error::checkpoint(path, e.to_string()))?;
+    let mut model = meta.config.build(path, device)?;
     let mut store = SafetensorsStore::from_bytes(Some(bytes)).skip_enum_variants(true);
     let result = model
         .load_from(&mut store)
@@ -168,15 +251,15 @@ pub fn model_from_bytes(
             ),
         ));
     }
-    Ok((model, meta))
+    Ok((model.valid(), meta))
 }
 
 /// Reads a checkpoint file; see [`model_from_bytes`].
-pub fn load_checkpoint(
+pub fn load_checkpoint<C: CheckpointKind>(
     path: &Path,
-    expected: Option<&PolicyConfig>,
+    expected: Option<&C>,
     device: &Device,
-) -> Result<(DiffusionModel, CheckpointMeta)> {
+) -> Result<(C::Model, Meta<C>)> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     model_from_bytes(path, bytes, expected, device)
 }
@@ -197,15 +280,7 @@ mod tests {
 
     #[test]
     fn saved_weights_are_the_loaded_weights() {
-        let config = PolicyConfig {
-            obs_height: 8,
-            obs_width: 8,
-            mask_channels: 16,
-            depth_channels: 16,
-            down_dims: vec![16, 32],
-            step_embed_dim: 16,
-            ..PolicyConfig::default()
-        };
+        let config = PolicyConfig::tiny();
         let device = Device::flex();
         // Not the fresh initialisation that loading starts from.
         let model = DiffusionModel::new(&config, &device)
@@ -214,7 +289,7 @@ mod tests {
         let rows = [[-1.0f32; 7], [1.0f32; 7]];
         let m = MinMax::fit(rows.iter().map(|r| &r[..]), 7).unwrap();
         let meta = CheckpointMeta {
-            policy: config.clone(),
+            config: config.clone(),
             train: None,
             normalizer: Normalizer {
                 action: m.clone(),

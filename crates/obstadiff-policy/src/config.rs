@@ -267,6 +267,23 @@ impl TrainConfig {
     }
 }
 
+/// The smallest valid structured policy (8×8 TOBs, U-Net [16, 32]), for unit tests that
+/// build a network.
+#[cfg(test)]
+impl PolicyConfig {
+    pub(crate) fn tiny() -> Self {
+        Self {
+            obs_height: 8,
+            obs_width: 8,
+            mask_channels: 16,
+            depth_channels: 16,
+            down_dims: vec![16, 32],
+            step_embed_dim: 16,
+            ..Self::default()
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -26,9 +26,6 @@ pub enum Error {
         path: PathBuf,
         source: std::io::Error,
     },
-    /// Plotting the loss curves failed.
-    #[error("plot {}: {message}", path.display())]
-    Plot { path: PathBuf, message: String },
     /// An error of the core crate (poses, sampler, atomic writes).
     #[error(transparent)]
     Core(#[from] obstadiff_core::Error),

@@ -40,7 +40,6 @@ pub mod encoder;
 pub mod error;
 pub mod model;
 pub mod normalizer;
-pub mod plot;
 pub mod policy;
 pub mod resnet;
 mod resume;

@@ -16,7 +16,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::checkpoint::load_checkpoint;
+use crate::checkpoint::Trained;
 use crate::config::{POSE_DIM, PolicyConfig};
 use crate::model::DiffusionModel;
 use crate::normalizer::Normalizer;
@@ -32,16 +32,14 @@ pub struct Conditioning {
     film: GlobalFilm,
 }
 
-/// The ObstaDiff alignment policy.
+/// The ObstaDiff alignment policy (and the DP baselines: the same network over the ResNet
+/// encoder).
 #[derive(Debug)]
 pub struct DiffusionPolicy {
-    model: DiffusionModel,
-    config: PolicyConfig,
-    normalizer: Normalizer,
+    net: Trained<PolicyConfig>,
     scheduler: Scheduler,
     step_film: StepFilm,
     rng: ChaCha8Rng,
-    device: Device,
 }
 
 impl DiffusionPolicy {
@@ -52,37 +50,36 @@ impl DiffusionPolicy {
         normalizer: Normalizer,
         device: Device,
     ) -> Result<Self> {
-        config.validate()?;
-        normalizer.validate()?;
-        let schedule = NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?;
-        let scheduler = Scheduler::new(schedule, SchedulerKind::Ddim, config.num_inference_steps)?;
-        let step_film = model.unet.step_film(&scheduler.timesteps, &device);
-        let rng = ChaCha8Rng::seed_from_u64(config.seed);
-        Ok(Self {
-            model,
-            config,
-            normalizer,
-            scheduler,
-            step_film,
-            rng,
-            device,
-        })
+        Self::from_trained(Trained::new(model, config, normalizer, device)?)
     }
 
     /// Loads a checkpoint on the flex CPU device; with `expected`, a config that differs from
     /// the checkpoint's is an error naming the differing keys.
     pub fn load(path: &Path, expected: Option<&PolicyConfig>) -> Result<Self> {
-        let device = Device::flex();
-        let (model, meta) = load_checkpoint(path, expected, &device)?;
-        Self::new(model, meta.policy, meta.normalizer, device)
+        Self::from_trained(Trained::load(path, expected)?)
+    }
+
+    /// The DDIM scheduler, its step-embedding FiLM cache and the noise generator.
+    fn from_trained(net: Trained<PolicyConfig>) -> Result<Self> {
+        let config = &net.config;
+        let schedule = NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?;
+        let scheduler = Scheduler::new(schedule, SchedulerKind::Ddim, config.num_inference_steps)?;
+        let step_film = net.model.unet.step_film(&scheduler.timesteps, &net.device);
+        let rng = ChaCha8Rng::seed_from_u64(config.seed);
+        Ok(Self {
+            net,
+            scheduler,
+            step_film,
+            rng,
+        })
     }
 
     pub fn config(&self) -> &PolicyConfig {
-        &self.config
+        &self.net.config
     }
 
     pub fn normalizer(&self) -> &Normalizer {
-        &self.normalizer
+        &self.net.normalizer
     }
 
     /// Changes the number of DDIM steps per re-plan (recomputes the step FiLM cache).
@@ -90,11 +87,12 @@ impl DiffusionPolicy {
         let scheduler =
             Scheduler::new(self.scheduler.schedule.clone(), SchedulerKind::Ddim, steps)?;
         self.step_film = self
+            .net
             .model
             .unet
-            .step_film(&scheduler.timesteps, &self.device);
+            .step_film(&scheduler.timesteps, &self.net.device);
         self.scheduler = scheduler;
-        self.config.num_inference_steps = steps;
+        self.net.config.num_inference_steps = steps;
         Ok(())
     }
 
@@ -106,7 +104,7 @@ impl DiffusionPolicy {
     /// Encodes `batch · T_o` frames: `tobs` (the `image_input` image, C×H×W each, `[0, 1]`)
     /// and raw poses (7 each). The ResNet encoder sees the centre crop, as DP at evaluation.
     pub fn condition(&self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Conditioning> {
-        let c = &self.config;
+        let c = &self.net.config;
         let rows = batch * c.n_obs_steps;
         let channels = c.image_input.channels();
         let frame = channels * c.obs_height * c.obs_width;
@@ -120,31 +118,36 @@ impl DiffusionPolicy {
             )));
         }
         let mut poses = poses.to_vec();
-        self.normalizer.ee_pose.normalize(&mut poses);
+        self.net.normalizer.ee_pose.normalize(&mut poses);
         let tobs = Tensor::<4>::from_data(
             TensorData::new(tobs.to_vec(), [rows, channels, c.obs_height, c.obs_width]),
-            &self.device,
+            &self.net.device,
         );
-        let poses = Tensor::<2>::from_data(TensorData::new(poses, [rows, POSE_DIM]), &self.device);
-        let global = self.model.global_cond(tobs, poses, batch, Crop::Center)?;
+        let poses =
+            Tensor::<2>::from_data(TensorData::new(poses, [rows, POSE_DIM]), &self.net.device);
+        let global = self
+            .net
+            .model
+            .global_cond(tobs, poses, batch, Crop::Center)?;
         Ok(Conditioning {
             batch,
-            film: self.model.unet.global_film(global),
+            film: self.net.model.unet.global_film(global),
         })
     }
 
     /// Initial noise for a batch, `batch × horizon × 7`.
     pub fn initial_noise(&mut self, batch: usize) -> Vec<f32> {
-        (0..batch * self.config.horizon * POSE_DIM)
+        (0..batch * self.net.config.horizon * POSE_DIM)
             .map(|_| self.rng.sample(StandardNormal))
             .collect()
     }
 
     /// One DDIM step (`index` into the scheduler's timesteps) on normalised actions `x`.
     pub fn denoise_step(&mut self, cond: &Conditioning, x: &mut [f32], index: usize) -> Result<()> {
-        let shape = [cond.batch, self.config.horizon, POSE_DIM];
-        let sample = Tensor::<3>::from_data(TensorData::new(x.to_vec(), shape), &self.device);
+        let shape = [cond.batch, self.net.config.horizon, POSE_DIM];
+        let sample = Tensor::<3>::from_data(TensorData::new(x.to_vec(), shape), &self.net.device);
         let eps: Vec<f32> = self
+            .net
             .model
             .unet
             .forward_cached(sample, &self.step_film, index, &cond.film)
@@ -163,12 +166,12 @@ impl DiffusionPolicy {
         for index in 0..self.scheduler.timesteps.len() {
             self.denoise_step(&cond, &mut x, index)?;
         }
-        self.normalizer.action.unnormalize(&mut x);
+        self.net.normalizer.action.unnormalize(&mut x);
         Ok(x)
     }
 
     fn gather(&self, histories: &[&ObsHistory]) -> Result<(Vec<f32>, Vec<f32>)> {
-        let c = &self.config;
+        let c = &self.net.config;
         let mut tobs = Vec::new();
         let mut poses = Vec::new();
         for (i, h) in histories.iter().enumerate() {
@@ -197,11 +200,11 @@ impl Policy for DiffusionPolicy {
     type Error = Error;
 
     fn n_obs_steps(&self) -> usize {
-        self.config.n_obs_steps
+        self.net.config.n_obs_steps
     }
 
     fn horizon(&self) -> usize {
-        self.config.horizon
+        self.net.config.horizon
     }
 
     fn predict_batch(&mut self, histories: &[&ObsHistory]) -> Result<Vec<ActionChunk>> {
@@ -211,7 +214,7 @@ impl Policy for DiffusionPolicy {
         let (tobs, poses) = self.gather(histories)?;
         let actions = self.plan(&tobs, &poses, histories.len())?;
         actions
-            .chunks(self.config.horizon * POSE_DIM)
+            .chunks(self.net.config.horizon * POSE_DIM)
             .map(|chunk| {
                 let poses = chunk
                     .chunks(POSE_DIM)

@@ -14,9 +14,10 @@
 //! centre crop.
 //!
 //! Files in `out_dir`: `last.safetensors`, `best.safetensors`, `resume.bin` (training and
-//! EMA weights, optimiser state and counters, for `resume`), `train_log.csv`, `loss.png`,
-//! `config.toml` and `normalizer.json`. Each file is written atomically, `best` before
-//! `resume.bin` before `last`, so a kill at any moment loses at most the current epoch.
+//! EMA weights, optimiser state and counters, for `resume`), `train_log.csv`, `config.toml`
+//! and `normalizer.json` (the binary draws `loss.png` from `train_log.csv`). Each file is
+//! written atomically, `best` before `resume.bin` before `last`, so a kill at any moment
+//! loses at most the current epoch.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -40,7 +41,6 @@ use crate::data::TrainingSet;
 use crate::ema::{Ema, EmaConfig};
 use crate::model::{Batch, DiffusionModel};
 use crate::normalizer::{MinMax, Normalizer};
-use crate::plot::plot_losses;
 use crate::resnet::Crop;
 use crate::resume::{read_resume, write_resume};
 use crate::scheduler::NoiseSchedule;
@@ -222,8 +222,8 @@ fn resume_mismatch(stored: &TrainConfig, now: &TrainConfig) -> Option<String> {
         .then(|| format!("train config differs: resume.bin has {stored:?}, config is {now:?}"))
 }
 
-/// Trains the policy on `data` and writes checkpoints, the log and the loss plot to
-/// `out_dir`. With `resume`, continues from `out_dir/resume.bin` when it exists.
+/// Trains the policy on `data` and writes checkpoints and the log to `out_dir`. With
+/// `resume`, continues from `out_dir/resume.bin` when it exists.
 pub fn train(
     data: &TrainingSet,
     policy: &PolicyConfig,
@@ -332,7 +332,7 @@ pub fn train(
     let steps_per_epoch = train_sampler.len().div_ceil(train.batch_size);
     let total_steps = steps_per_epoch * train.epochs;
     let meta = CheckpointMeta {
-        policy: policy.clone(),
+        config: policy.clone(),
         train: Some(train.clone()),
         normalizer: normalizer.clone(),
     };
@@ -447,9 +447,6 @@ pub fn train(
         write_resume(&resume_path, RESUME_MAGIC, &state, &blobs)?;
         save_checkpoint(&last_path, &ema.model, &meta)?;
         write_log(&out_dir.join("train_log.csv"), &log)?;
-        let train_curve: Vec<f64> = log.iter().map(|r| r.train_loss).collect();
-        let val_curve: Vec<Option<f64>> = log.iter().map(|r| r.val_loss).collect();
-        plot_losses(&out_dir.join("loss.png"), &train_curve, &val_curve)?;
         stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
     }
     Ok(TrainReport {

@@ -9,10 +9,11 @@ use obstadiff_core::frame::{DepthImage, RgbImage};
 use obstadiff_core::policy::{ObsHistory, Policy, PolicyFrame};
 use obstadiff_core::pose::Pose;
 use obstadiff_core::tob::Tob;
-use obstadiff_policy::act::checkpoint::{ActMeta, act_checkpoint_bytes, act_model_from_bytes};
+use obstadiff_policy::act::checkpoint::ActMeta;
 use obstadiff_policy::act::data::{ActNormalizer, MeanStd};
 use obstadiff_policy::act::model::kl_divergence;
 use obstadiff_policy::act::{ActConfig, ActModel, ActPolicy, ActTrainConfig, train_act};
+use obstadiff_policy::checkpoint::{checkpoint_bytes, model_from_bytes};
 use obstadiff_policy::data::quantize;
 use obstadiff_policy::resnet::ImageInput;
 use obstadiff_policy::{Error, TrainingSet};
@@ -141,9 +142,9 @@ fn saved_weights_are_the_loaded_weights() {
         train: Some(ActTrainConfig::default()),
         normalizer: unit_normalizer(),
     };
-    let bytes = act_checkpoint_bytes(&model, &meta).unwrap();
+    let bytes = checkpoint_bytes(&model, &meta).unwrap();
     let (loaded, meta2) =
-        act_model_from_bytes(Path::new("x"), bytes.clone(), Some(&config), &device).unwrap();
+        model_from_bytes(Path::new("x"), bytes.clone(), Some(&config), &device).unwrap();
     assert_eq!(meta2, meta);
     let out = |m: &ActModel| -> Vec<f32> {
         let images = Tensor::<4>::from_data(
@@ -168,7 +169,7 @@ fn saved_weights_are_the_loaded_weights() {
         dim_feedforward: 128,
         ..config
     };
-    let err = act_model_from_bytes(Path::new("x"), bytes, Some(&other), &device).unwrap_err();
+    let err = model_from_bytes(Path::new("x"), bytes, Some(&other), &device).unwrap_err();
     assert!(matches!(err, Error::ConfigMismatch { .. }));
     assert!(err.to_string().contains("dim_feedforward"), "{err}");
 }
@@ -231,12 +232,11 @@ fn quick_train(epochs: usize) -> ActTrainConfig {
     }
 }
 
-const RUN_FILES: [&str; 7] = [
+const RUN_FILES: [&str; 6] = [
     "best.safetensors",
     "last.safetensors",
     "resume.bin",
     "train_log.csv",
-    "loss.png",
     "config.toml",
     "normalizer.json",
 ];

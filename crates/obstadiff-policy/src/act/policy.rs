@@ -8,20 +8,17 @@ use burn::tensor::{Device, Tensor, TensorData};
 use obstadiff_core::policy::{ActionChunk, ObsHistory, Policy};
 use obstadiff_core::pose::Pose;
 
-use super::checkpoint::load_act_checkpoint;
 use super::config::ActConfig;
 use super::data::ActNormalizer;
 use super::model::ActModel;
+use crate::checkpoint::Trained;
 use crate::config::POSE_DIM;
 use crate::{Error, Result};
 
 /// The ACT baseline policy.
 #[derive(Debug)]
 pub struct ActPolicy {
-    model: ActModel,
-    config: ActConfig,
-    normalizer: ActNormalizer,
-    device: Device,
+    net: Trained<ActConfig>,
 }
 
 impl ActPolicy {
@@ -32,32 +29,25 @@ impl ActPolicy {
         normalizer: ActNormalizer,
         device: Device,
     ) -> Result<Self> {
-        config.validate()?;
-        normalizer.validate()?;
-        Ok(Self {
-            model,
-            config,
-            normalizer,
-            device,
-        })
+        let net = Trained::new(model, config, normalizer, device)?;
+        Ok(Self { net })
     }
 
     /// Loads a checkpoint on the flex CPU device; with `expected`, a differing config is an
     /// error naming the differing keys.
     pub fn load(path: &Path, expected: Option<&ActConfig>) -> Result<Self> {
-        let device = Device::flex();
-        let (model, meta) = load_act_checkpoint(path, expected, &device)?;
-        Self::new(model, meta.config, meta.normalizer, device)
+        let net = Trained::load(path, expected)?;
+        Ok(Self { net })
     }
 
     pub fn config(&self) -> &ActConfig {
-        &self.config
+        &self.net.config
     }
 
     /// Raw actions `batch × chunk × 7` (quaternions not yet normalised) from `batch` images
     /// (`C × H × W`, `[0, 1]`) and raw current poses.
     pub fn plan(&self, images: &[f32], poses: &[f32], batch: usize) -> Result<Vec<f32>> {
-        let c = &self.config;
+        let c = &self.net.config;
         let channels = c.image_input.channels();
         let frame = channels * c.obs_height * c.obs_width;
         if batch == 0 || images.len() != batch * frame || poses.len() != batch * POSE_DIM {
@@ -70,23 +60,25 @@ impl ActPolicy {
             )));
         }
         let mut poses = poses.to_vec();
-        self.normalizer.ee_pose.normalize(&mut poses);
+        self.net.normalizer.ee_pose.normalize(&mut poses);
         let images = Tensor::<4>::from_data(
             TensorData::new(
                 images.to_vec(),
                 [batch, channels, c.obs_height, c.obs_width],
             ),
-            &self.device,
+            &self.net.device,
         );
-        let state = Tensor::<2>::from_data(TensorData::new(poses, [batch, POSE_DIM]), &self.device);
+        let state =
+            Tensor::<2>::from_data(TensorData::new(poses, [batch, POSE_DIM]), &self.net.device);
         let mut actions: Vec<f32> = self
+            .net
             .model
             .forward(images, state, None, None)
             .actions
             .into_data()
             .try_to_vec::<f32>()
             .map_err(|e| Error::Data(format!("reading the ACT output: {e:?}")))?;
-        self.normalizer.action.unnormalize(&mut actions);
+        self.net.normalizer.action.unnormalize(&mut actions);
         Ok(actions)
     }
 }
@@ -100,14 +92,14 @@ impl Policy for ActPolicy {
     }
 
     fn horizon(&self) -> usize {
-        self.config.chunk_size
+        self.net.config.chunk_size
     }
 
     fn predict_batch(&mut self, histories: &[&ObsHistory]) -> Result<Vec<ActionChunk>> {
         if histories.is_empty() {
             return Ok(Vec::new());
         }
-        let c = &self.config;
+        let c = &self.net.config;
         let (mut images, mut poses) = (Vec::new(), Vec::new());
         for (i, h) in histories.iter().enumerate() {
             let frame = h

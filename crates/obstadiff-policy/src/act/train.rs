@@ -1,6 +1,6 @@
 //! ACT's training loop, with the behaviour of [`crate::train::train`]: held-out validation
 //! episodes (same split), `best` (lowest validation loss) and `last` checkpoints, early
-//! stopping with patience, resume after a kill, `train_log.csv` and `loss.png`.
+//! stopping with patience, resume after a kill, `train_log.csv`.
 //!
 //! Differences that ACT itself prescribes: a constant learning rate, no EMA (the saved
 //! weights are the trained ones), the CVAE's reparameterisation noise drawn from the
@@ -9,7 +9,7 @@
 //! is not bit-identical to an uninterrupted one.
 //!
 //! Files in `out_dir`: `best.safetensors`, `last.safetensors`, `resume.bin`,
-//! `train_log.csv`, `loss.png`, `config.toml`, `normalizer.json`; each written atomically,
+//! `train_log.csv`, `config.toml`, `normalizer.json`; each written atomically,
 //! `best` before `resume.bin` before `last`.
 
 use std::path::Path;
@@ -28,12 +28,12 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use super::checkpoint::{ActMeta, act_config_mismatch, save_act_checkpoint};
+use super::checkpoint::ActMeta;
 use super::config::{ActConfig, ActTrainConfig};
 use super::data::{ActBatch, ActNormalizer, Demonstrations, make_batch};
 use super::model::ActModel;
+use crate::checkpoint::{config_mismatch, save_checkpoint};
 use crate::config::POSE_DIM;
-use crate::plot::plot_losses;
 use crate::resume::{read_resume, write_resume};
 use crate::train::{EpochLog, TrainReport, write_log};
 use crate::{Error, Result};
@@ -134,7 +134,7 @@ fn train_mismatch(stored: &ActTrainConfig, now: &ActTrainConfig) -> Option<Strin
         .then(|| format!("act train config differs: resume.bin has {stored:?}, config is {now:?}"))
 }
 
-/// Trains ACT on `data` and writes checkpoints, the log and the loss plot to `out_dir`.
+/// Trains ACT on `data` and writes checkpoints and the log to `out_dir`.
 /// With `resume`, continues from `out_dir/resume.bin` when it exists.
 pub fn train_act<D: Demonstrations + ?Sized>(
     data: &D,
@@ -193,8 +193,8 @@ pub fn train_act<D: Demonstrations + ?Sized>(
         let [model_blob, optim_blob]: [Vec<u8>; 2] = blobs
             .try_into()
             .map_err(|_| Error::checkpoint(&resume_path, "expected two blobs"))?;
-        let mismatch = act_config_mismatch(&state.config, config)
-            .or_else(|| train_mismatch(&state.train, train));
+        let mismatch =
+            config_mismatch(&state.config, config).or_else(|| train_mismatch(&state.train, train));
         if let Some(mismatch) = mismatch {
             return Err(Error::ConfigMismatch {
                 path: resume_path,
@@ -314,7 +314,7 @@ pub fn train_act<D: Demonstrations + ?Sized>(
         if score < best_loss {
             best_loss = score;
             epochs_since_best = 0;
-            save_act_checkpoint(&best_path, &eval_model, &meta)?;
+            save_checkpoint(&best_path, &eval_model, &meta)?;
         } else {
             epochs_since_best += 1;
         }
@@ -351,11 +351,8 @@ pub fn train_act<D: Demonstrations + ?Sized>(
             blob_sizes: blobs.each_ref().map(|b| b.len()),
         };
         write_resume(&resume_path, RESUME_MAGIC, &state, &blobs)?;
-        save_act_checkpoint(&last_path, &eval_model, &meta)?;
+        save_checkpoint(&last_path, &eval_model, &meta)?;
         write_log(&out_dir.join("train_log.csv"), &log)?;
-        let train_curve: Vec<f64> = log.iter().map(|r| r.train_loss).collect();
-        let val_curve: Vec<Option<f64>> = log.iter().map(|r| r.val_loss).collect();
-        plot_losses(&out_dir.join("loss.png"), &train_curve, &val_curve)?;
         stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
     }
     Ok(TrainReport {
