@@ -105,26 +105,15 @@ impl DiffusionPolicy {
     /// and raw poses (7 each). The ResNet encoder sees the centre crop, as DP at evaluation.
     pub fn condition(&self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Conditioning> {
         let c = &self.net.config;
-        let rows = batch * c.n_obs_steps;
-        let channels = c.image_input.channels();
-        let frame = channels * c.obs_height * c.obs_width;
-        if batch == 0 || tobs.len() != rows * frame || poses.len() != rows * POSE_DIM {
-            return Err(Error::Data(format!(
-                "expected {rows} frames of {channels}×{}×{} and {rows} poses, got {} image values and {} pose values",
-                c.obs_height,
-                c.obs_width,
-                tobs.len(),
-                poses.len()
-            )));
-        }
         let mut poses = poses.to_vec();
         self.net.normalizer.ee_pose.normalize(&mut poses);
-        let tobs = Tensor::<4>::from_data(
-            TensorData::new(tobs.to_vec(), [rows, channels, c.obs_height, c.obs_width]),
+        let (tobs, poses) = frame_tensors(
+            [c.image_input.channels(), c.obs_height, c.obs_width],
+            tobs,
+            poses,
+            batch * c.n_obs_steps,
             &self.net.device,
-        );
-        let poses =
-            Tensor::<2>::from_data(TensorData::new(poses, [rows, POSE_DIM]), &self.net.device);
+        )?;
         let global = self
             .net
             .model
@@ -213,15 +202,46 @@ impl Policy for DiffusionPolicy {
         }
         let (tobs, poses) = self.gather(histories)?;
         let actions = self.plan(&tobs, &poses, histories.len())?;
-        actions
-            .chunks(self.net.config.horizon * POSE_DIM)
-            .map(|chunk| {
-                let poses = chunk
-                    .chunks(POSE_DIM)
-                    .map(Pose::from_vec7_f32)
-                    .collect::<std::result::Result<Vec<_>, _>>()?;
-                Ok(ActionChunk { poses })
-            })
-            .collect()
+        action_chunks(&actions, self.net.config.horizon)
     }
+}
+
+/// `rows` frames as tensors on `device`: `images` of `[channels, height, width]` each and
+/// normalised `poses` (7 each); an error when the sizes do not match (both policies).
+pub(crate) fn frame_tensors(
+    [channels, height, width]: [usize; 3],
+    images: &[f32],
+    poses: Vec<f32>,
+    rows: usize,
+    device: &Device,
+) -> Result<(Tensor<4>, Tensor<2>)> {
+    let frame = channels * height * width;
+    if rows == 0 || images.len() != rows * frame || poses.len() != rows * POSE_DIM {
+        return Err(Error::Data(format!(
+            "expected {rows} frames of {channels}×{height}×{width} and {rows} poses, got {} image values and {} pose values",
+            images.len(),
+            poses.len()
+        )));
+    }
+    let images = Tensor::<4>::from_data(
+        TensorData::new(images.to_vec(), [rows, channels, height, width]),
+        device,
+    );
+    let poses = Tensor::<2>::from_data(TensorData::new(poses, [rows, POSE_DIM]), device);
+    Ok((images, poses))
+}
+
+/// Raw actions, `horizon × 7` per chunk, as pose chunks (quaternions re-normalised by
+/// [`Pose::from_vec7_f32`]; both policies).
+pub(crate) fn action_chunks(actions: &[f32], horizon: usize) -> Result<Vec<ActionChunk>> {
+    actions
+        .chunks(horizon * POSE_DIM)
+        .map(|chunk| {
+            let poses = chunk
+                .chunks(POSE_DIM)
+                .map(Pose::from_vec7_f32)
+                .collect::<std::result::Result<Vec<_>, _>>()?;
+            Ok(ActionChunk { poses })
+        })
+        .collect()
 }

@@ -3,32 +3,29 @@
 
 use std::path::Path;
 
+mod common;
+
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{Device, Tensor, TensorData};
-use obstadiff_core::frame::{DepthImage, RgbImage};
-use obstadiff_core::policy::{ObsHistory, Policy, PolicyFrame};
-use obstadiff_core::pose::Pose;
-use obstadiff_core::tob::Tob;
+use common::{TwoDemos, device_turn};
+use obstadiff_core::frame::RgbImage;
+use obstadiff_core::policy::Policy;
+use obstadiff_policy::Error;
 use obstadiff_policy::act::checkpoint::ActMeta;
 use obstadiff_policy::act::data::{ActNormalizer, MeanStd};
 use obstadiff_policy::act::model::kl_divergence;
 use obstadiff_policy::act::{ActConfig, ActModel, ActPolicy, ActTrainConfig, train_act};
 use obstadiff_policy::checkpoint::{checkpoint_bytes, model_from_bytes};
-use obstadiff_policy::data::quantize;
 use obstadiff_policy::resnet::ImageInput;
-use obstadiff_policy::{Error, TrainingSet};
-
-/// burn's device generator is process-global: tests that draw weights take turns, so each
-/// model comes from its own seed whatever else runs at the same time.
-static DEVICE: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn device_turn() -> std::sync::MutexGuard<'static, ()> {
-    DEVICE.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 const H: usize = 32;
 const W: usize = 32;
-const LEN: usize = 40;
+/// The fixture of the training tests.
+const DEMOS: TwoDemos = TwoDemos {
+    height: H,
+    width: W,
+    len: 40,
+};
 
 fn tiny(h: usize, w: usize) -> ActConfig {
     ActConfig {
@@ -174,53 +171,6 @@ fn saved_weights_are_the_loaded_weights() {
     assert!(err.to_string().contains("dim_feedforward"), "{err}");
 }
 
-/// Episode 0: target on the left, the arm moves +x; episode 1: target on the right, −x.
-fn demo_tob(episode: usize) -> Vec<f32> {
-    let mut t = vec![0.0f32; 4 * H * W];
-    for y in 0..H {
-        for x in 0..W {
-            let target = if episode == 0 { x < 8 } else { x >= W - 8 } && (12..20).contains(&y);
-            t[y * W + x] = if target { 0.0 } else { 1.0 };
-            t[2 * H * W + y * W + x] = if target { 1.0 } else { 0.0 };
-            t[3 * H * W + y * W + x] = 0.5;
-        }
-    }
-    t
-}
-
-fn demo_action(episode: usize, i: usize) -> [f32; 7] {
-    let s = i.min(LEN - 1) as f32 / (LEN - 1) as f32;
-    let sign = if episode == 0 { 1.0 } else { -1.0 };
-    [sign * s, 0.5 * episode as f32, 0.2, 0.0, 0.0, 0.0, 1.0]
-}
-
-fn demos() -> TrainingSet {
-    let (mut tobs, mut poses, mut actions) = (Vec::new(), Vec::new(), Vec::new());
-    for ep in 0..2 {
-        for i in 0..LEN {
-            tobs.extend(demo_tob(ep));
-            poses.push(demo_action(ep, i.saturating_sub(1)));
-            actions.push(demo_action(ep, i));
-        }
-    }
-    TrainingSet::new(H, W, tobs, poses, actions, vec![LEN as u64, 2 * LEN as u64]).unwrap()
-}
-
-fn history(episode: usize) -> ObsHistory {
-    let mut h = ObsHistory::new(1).unwrap();
-    h.push(PolicyFrame {
-        rgb: RgbImage::new(1, 1),
-        depth: DepthImage::new(1, 1),
-        tob: Tob {
-            height: H as u32,
-            width: W as u32,
-            data: demo_tob(episode),
-        },
-        ee_pose: Pose::from_vec7_f32(&demo_action(episode, 0)).unwrap(),
-    });
-    h
-}
-
 fn quick_train(epochs: usize) -> ActTrainConfig {
     ActTrainConfig {
         epochs,
@@ -241,24 +191,40 @@ const RUN_FILES: [&str; 6] = [
     "normalizer.json",
 ];
 
-/// The tiny ACT (dropout off, lr 1e-3 instead of the full model's 1e-5, batch 4) learns both
-/// demonstrations in 100 epochs (1600 steps): the loss falls at least 10× and the chunk
-/// predicted from each episode's first frame (best checkpoint, `z = 0`) is within 0.1 (5 %
-/// of the x range) of the demonstrated positions.
-/// About 2.5 minutes on 2 cores: `cargo test --release -p obstadiff-policy --test act -- --ignored`.
+/// The overfit test's fixture: the training tests' demonstrations at 16×16 (ResNet-18's
+/// feature map is then one token).
+const OVERFIT: TwoDemos = TwoDemos {
+    height: 16,
+    width: 16,
+    len: 40,
+};
+
+/// A tiny ACT (width 32, one layer in each of the CVAE encoder, encoder and decoder, latent
+/// 8, dropout off; 16×16 images; AdamW lr 1e-3 instead of the full model's 1e-5, batch 16)
+/// learns both demonstrations in 200 epochs (800 steps): the loss falls at least 10× and the
+/// chunk predicted from each episode's first frame (best checkpoint, `z = 0`) is within 0.1
+/// (5 % of the x range) of the demonstrated positions.
+///
+/// Measured with this config (worst position error of the best checkpoint, episodes 0/1):
+/// 0.57/0.56 after 25 epochs, 0.06/0.06 after 100, between 0.036 and 0.095 from there to
+/// 300 epochs, 0.047/0.045 at 200. At batch 4 the same error stayed 0.08–0.18 up to 150
+/// epochs (the step noise of a constant lr 1e-3).
 #[test]
-#[ignore = "slow (1600 optimiser steps)"]
 fn tiny_act_overfits_two_demonstrations() {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
     let config = ActConfig {
         dropout: 0.0,
-        ..tiny(H, W)
+        n_vae_encoder_layers: 1,
+        n_encoder_layers: 1,
+        ..tiny(OVERFIT.height, OVERFIT.width)
     };
-    let report = train_act(&demos(), &config, &quick_train(100), dir.path(), false).unwrap();
-    let losses: Vec<f64> = report.log.iter().map(|r| r.train_loss).collect();
-    eprintln!("{losses:?}");
-    let first = losses[0];
+    let train = ActTrainConfig {
+        batch_size: 16,
+        ..quick_train(200)
+    };
+    let report = train_act(&OVERFIT.tob_set(), &config, &train, dir.path(), false).unwrap();
+    let first = report.log[0].train_loss;
     assert!(
         report.best_loss * 10.0 <= first,
         "loss fell only from {first} to {}",
@@ -267,18 +233,12 @@ fn tiny_act_overfits_two_demonstrations() {
     let mut policy = ActPolicy::load(&report.best_checkpoint, Some(&config)).unwrap();
     assert_eq!(policy.n_obs_steps(), 1);
     for ep in 0..2 {
-        let chunk = policy.predict(&history(ep)).unwrap();
+        let chunk = policy.predict(&OVERFIT.history(ep, 1)).unwrap();
         assert_eq!(chunk.poses.len(), 16);
-        let mut worst = 0.0f64;
-        for (i, p) in chunk.poses.iter().enumerate() {
-            let a = demo_action(ep, i);
-            let got = p.to_vec7_f32();
-            for k in 0..3 {
-                worst = worst.max(f64::from((got[k] - a[k]).abs()));
-            }
-            let q = p.rotation.quaternion();
-            assert!((q.norm() - 1.0).abs() < 1e-9);
+        for p in &chunk.poses {
+            assert!((p.rotation.quaternion().norm() - 1.0).abs() < 1e-9);
         }
+        let worst = OVERFIT.worst_position_error(ep, &chunk.poses, 0);
         eprintln!("episode {ep}: worst position error {worst:.4}");
         assert!(worst < 0.1, "episode {ep}: worst position error {worst}");
     }
@@ -291,7 +251,7 @@ fn training_falls_writes_its_files_and_resumes() {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
     let config = tiny(H, W);
-    let data = demos();
+    let data = DEMOS.tob_set();
     let first = train_act(&data, &config, &quick_train(5), dir.path(), false).unwrap();
     assert_eq!(first.log.len(), 5);
     let (l0, l4) = (first.log[0].train_loss, first.log[4].train_loss);
@@ -305,7 +265,10 @@ fn training_falls_writes_its_files_and_resumes() {
     assert_eq!(second.log[..5], first.log[..]);
     assert!(second.log[5].step > first.log[4].step);
     let mut policy = ActPolicy::load(&second.last_checkpoint, Some(&config)).unwrap();
-    assert_eq!(policy.predict(&history(0)).unwrap().poses.len(), 16);
+    assert_eq!(
+        policy.predict(&DEMOS.history(0, 1)).unwrap().poses.len(),
+        16
+    );
     let other = ActConfig {
         latent_dim: 4,
         ..config
@@ -323,21 +286,12 @@ fn act_rgb_trains_on_a_three_channel_set_and_predicts_from_rgb_frames() {
         image_input: ImageInput::Rgb,
         ..tiny(H, W)
     };
-    let (mut images, mut poses, mut actions) = (Vec::new(), Vec::new(), Vec::new());
-    for ep in 0..2 {
-        for i in 0..LEN {
-            images.extend(demo_tob(ep)[..3 * H * W].iter().map(|&v| quantize(v)));
-            poses.push(demo_action(ep, i.saturating_sub(1)));
-            actions.push(demo_action(ep, i));
-        }
-    }
-    let ends = vec![LEN as u64, 2 * LEN as u64];
-    let data = TrainingSet::from_images(3, H, W, images, poses, actions, ends).unwrap();
+    let data = DEMOS.rgb_set();
     let tob_config = tiny(H, W);
     assert!(train_act(&data, &tob_config, &quick_train(1), dir.path(), false).is_err());
     let report = train_act(&data, &config, &quick_train(1), dir.path(), false).unwrap();
     let mut policy = ActPolicy::load(&report.last_checkpoint, Some(&config)).unwrap();
-    let mut h = history(0);
+    let mut h = DEMOS.history(0, 1);
     let mut frame = h.latest().unwrap().clone();
     frame.rgb = RgbImage::from_pixel(2 * W as u32, 2 * H as u32, image::Rgb([0, 255, 0]));
     h.push(frame);

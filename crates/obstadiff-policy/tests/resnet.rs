@@ -1,7 +1,10 @@
 //! ResNet-18 encoder of the baselines: parameter counts, shapes, crops, DP condition.
 
+mod common;
+
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
+use common::device_turn;
 use obstadiff_core::frame::{DepthImage, RgbImage};
 use obstadiff_core::policy::PolicyFrame;
 use obstadiff_core::pose::Pose;
@@ -12,14 +15,6 @@ use obstadiff_policy::resnet::{
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-/// burn's device generator is process-global: tests that draw weights take turns, so each
-/// model comes from its own seed whatever else runs at the same time.
-static DEVICE: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn device_turn() -> std::sync::MutexGuard<'static, ()> {
-    DEVICE.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// torchvision's resnet18 has 11 689 512 parameters, 513 000 of them in `fc`; GroupNorm has
 /// the same two per channel as BatchNorm. Four input channels add 64·7·7 to conv1.

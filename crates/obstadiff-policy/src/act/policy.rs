@@ -1,18 +1,17 @@
 //! ACT behind core's [`Policy`] trait: one observation step, `z = 0`, a chunk of
 //! `chunk_size` absolute end-effector poses after de-normalisation (quaternions
-//! re-normalised by [`Pose::from_vec7_f32`]). No temporal ensembling (see [`super`]).
+//! re-normalised by [`Pose::from_vec7_f32`](obstadiff_core::pose::Pose::from_vec7_f32)). No temporal ensembling (see [`super`]).
 
 use std::path::Path;
 
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::Device;
 use obstadiff_core::policy::{ActionChunk, ObsHistory, Policy};
-use obstadiff_core::pose::Pose;
 
 use super::config::ActConfig;
 use super::data::ActNormalizer;
 use super::model::ActModel;
 use crate::checkpoint::Trained;
-use crate::config::POSE_DIM;
+use crate::policy::{action_chunks, frame_tensors};
 use crate::{Error, Result};
 
 /// The ACT baseline policy.
@@ -48,28 +47,15 @@ impl ActPolicy {
     /// (`C × H × W`, `[0, 1]`) and raw current poses.
     pub fn plan(&self, images: &[f32], poses: &[f32], batch: usize) -> Result<Vec<f32>> {
         let c = &self.net.config;
-        let channels = c.image_input.channels();
-        let frame = channels * c.obs_height * c.obs_width;
-        if batch == 0 || images.len() != batch * frame || poses.len() != batch * POSE_DIM {
-            return Err(Error::Data(format!(
-                "expected {batch} images of {channels}×{}×{} and {batch} poses, got {} image values and {} pose values",
-                c.obs_height,
-                c.obs_width,
-                images.len(),
-                poses.len()
-            )));
-        }
         let mut poses = poses.to_vec();
         self.net.normalizer.ee_pose.normalize(&mut poses);
-        let images = Tensor::<4>::from_data(
-            TensorData::new(
-                images.to_vec(),
-                [batch, channels, c.obs_height, c.obs_width],
-            ),
+        let (images, state) = frame_tensors(
+            [c.image_input.channels(), c.obs_height, c.obs_width],
+            images,
+            poses,
+            batch,
             &self.net.device,
-        );
-        let state =
-            Tensor::<2>::from_data(TensorData::new(poses, [batch, POSE_DIM]), &self.net.device);
+        )?;
         let mut actions: Vec<f32> = self
             .net
             .model
@@ -111,15 +97,6 @@ impl Policy for ActPolicy {
             poses.extend_from_slice(&frame.ee_pose.to_vec7_f32());
         }
         let actions = self.plan(&images, &poses, histories.len())?;
-        actions
-            .chunks(c.chunk_size * POSE_DIM)
-            .map(|chunk| {
-                let poses = chunk
-                    .chunks(POSE_DIM)
-                    .map(Pose::from_vec7_f32)
-                    .collect::<std::result::Result<Vec<_>, _>>()?;
-                Ok(ActionChunk { poses })
-            })
-            .collect()
+        action_chunks(&actions, c.chunk_size)
     }
 }
