@@ -13,18 +13,13 @@
 //! `best` before `resume.bin` before `last`.
 
 use std::path::Path;
-use std::time::Instant;
 
 use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
-use indicatif::{ProgressBar, ProgressStyle};
 use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
-use rand::SeedableRng;
-use rand::seq::SliceRandom;
-use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
@@ -34,6 +29,7 @@ use super::data::{ActBatch, ActNormalizer, Demonstrations, make_batch};
 use super::model::ActModel;
 use crate::checkpoint::{config_mismatch, save_checkpoint};
 use crate::config::POSE_DIM;
+use crate::epochs::{Best, EpochMeter, epoch_order};
 use crate::resume::{read_resume, write_resume};
 use crate::train::{EpochLog, TrainReport, write_log};
 use crate::{Error, Result};
@@ -180,7 +176,7 @@ pub fn train_act<D: Demonstrations + ?Sized>(
         .with_weight_decay(train.weight_decay as f32)
         .init();
     let mut normalizer = ActNormalizer::fit(data, &train_eps)?;
-    let (mut step, mut best_loss, mut epochs_since_best) = (0usize, f64::INFINITY, 0usize);
+    let (mut step, mut best) = (0usize, Best::new());
     let mut log: Vec<EpochLog> = Vec::new();
     let mut resumed_after = None;
 
@@ -211,8 +207,10 @@ pub fn train_act<D: Demonstrations + ?Sized>(
             .map_err(|e| Error::checkpoint(&resume_path, format!("optimiser state: {e:?}")))?;
         normalizer = state.normalizer;
         step = state.step;
-        best_loss = state.best_loss;
-        epochs_since_best = state.epochs_since_best;
+        best = Best {
+            loss: state.best_loss,
+            epochs_since: state.epochs_since_best,
+        };
         resumed_after = state.log.last().map(|r| r.epoch);
         log = state.log;
     }
@@ -242,28 +240,14 @@ pub fn train_act<D: Demonstrations + ?Sized>(
     let best_path = out_dir.join("best.safetensors");
     let last_path = out_dir.join("last.safetensors");
     let first_epoch = log.last().map_or(1, |r| r.epoch + 1);
-    let mut stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
+    let mut stopped_early = best.stops(train.patience);
     for epoch in first_epoch..=train.epochs {
         if stopped_early {
             break;
         }
-        let mut rng = ChaCha8Rng::seed_from_u64(
-            train.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64,
-        );
-        let mut order: Vec<usize> = (0..train_sampler.len()).collect();
-        order.shuffle(&mut rng);
-        let bar = if train.progress {
-            ProgressBar::new(steps_per_epoch as u64)
-        } else {
-            ProgressBar::hidden()
-        };
-        bar.set_style(
-            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        bar.set_prefix(format!("act epoch {epoch}/{}", train.epochs));
-        let started = Instant::now();
-        let (mut loss_sum, mut seen) = (0.0, 0usize);
+        let (mut rng, order) = epoch_order(train.seed, epoch, train_sampler.len());
+        let mut meter =
+            EpochMeter::start("act ", epoch, train.epochs, steps_per_epoch, train.progress);
         for chunk in order.chunks(train.batch_size) {
             let batch = make_batch(data, &normalizer, &train_sampler, chunk);
             let (images, states, actions) = tensors(&batch, config, c, &ad);
@@ -278,24 +262,9 @@ pub fn train_act<D: Demonstrations + ?Sized>(
             let grads = GradientsParams::from_grads(loss.total.backward(), &model);
             model = optim.step(train.lr, model, grads);
             step += 1;
-            loss_sum += scalar(loss.total.inner())? * batch.size as f64;
-            seen += batch.size;
-            let rate = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
-            bar.set_message(format!(
-                "loss {:.4} lr {:.2e} {rate:.1} samples/s",
-                loss_sum / seen as f64,
-                train.lr
-            ));
-            bar.inc(1);
+            meter.add(scalar(loss.total.inner())?, batch.size, train.lr);
         }
-        let samples_per_s = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
-        bar.finish_and_clear();
-        let train_loss = loss_sum / seen.max(1) as f64;
-        if !train_loss.is_finite() {
-            return Err(Error::Data(format!(
-                "act training loss became {train_loss} at epoch {epoch}"
-            )));
-        }
+        let (train_loss, samples_per_s) = meter.finish()?;
         let eval_model = model.valid();
         let val_loss = if val_sampler.is_empty() {
             None
@@ -311,12 +280,8 @@ pub fn train_act<D: Demonstrations + ?Sized>(
             )?)
         };
         let score = val_loss.unwrap_or(train_loss);
-        if score < best_loss {
-            best_loss = score;
-            epochs_since_best = 0;
+        if best.record(score) {
             save_checkpoint(&best_path, &eval_model, &meta)?;
-        } else {
-            epochs_since_best += 1;
         }
         log.push(EpochLog {
             epoch,
@@ -345,19 +310,19 @@ pub fn train_act<D: Demonstrations + ?Sized>(
             train: train.clone(),
             normalizer: normalizer.clone(),
             step,
-            best_loss,
-            epochs_since_best,
+            best_loss: best.loss,
+            epochs_since_best: best.epochs_since,
             log: log.clone(),
             blob_sizes: blobs.each_ref().map(|b| b.len()),
         };
         write_resume(&resume_path, RESUME_MAGIC, &state, &blobs)?;
         save_checkpoint(&last_path, &eval_model, &meta)?;
         write_log(&out_dir.join("train_log.csv"), &log)?;
-        stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
+        stopped_early = best.stops(train.patience);
     }
     Ok(TrainReport {
         log,
-        best_loss,
+        best_loss: best.loss,
         stopped_early,
         resumed_after,
         best_checkpoint: best_path,

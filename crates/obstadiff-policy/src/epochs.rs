@@ -1,0 +1,159 @@
+//! What the epoch loops of both trainers ([`crate::train`], [`crate::act::train`]) share:
+//! the epoch's shuffled batch order, the progress bar with the running loss, and the
+//! best/patience bookkeeping of early stopping.
+
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+
+use crate::{Error, Result};
+
+/// The generator of `epoch` (seeded by `(seed, epoch)`; the trainer goes on drawing from it
+/// after the shuffle) and the shuffled order of `n` training windows.
+pub(crate) fn epoch_order(seed: u64, epoch: usize, n: usize) -> (ChaCha8Rng, Vec<usize>) {
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut rng);
+    (rng, order)
+}
+
+/// One epoch's progress bar and running mean training loss. `label` starts the bar's
+/// prefix and the messages (`""` for the diffusion policies, `"act "` for ACT).
+pub(crate) struct EpochMeter {
+    label: &'static str,
+    epoch: usize,
+    bar: ProgressBar,
+    started: Instant,
+    loss_sum: f64,
+    seen: usize,
+}
+
+impl EpochMeter {
+    /// A bar of `steps` steps, drawn only with `show` (and hidden anyway when stderr is not
+    /// a terminal).
+    pub(crate) fn start(
+        label: &'static str,
+        epoch: usize,
+        epochs: usize,
+        steps: usize,
+        show: bool,
+    ) -> Self {
+        let bar = if show {
+            ProgressBar::new(steps as u64)
+        } else {
+            ProgressBar::hidden()
+        };
+        bar.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_prefix(format!("{label}epoch {epoch}/{epochs}"));
+        Self {
+            label,
+            epoch,
+            bar,
+            started: Instant::now(),
+            loss_sum: 0.0,
+            seen: 0,
+        }
+    }
+
+    fn rate(&self) -> f64 {
+        self.seen as f64 / self.started.elapsed().as_secs_f64().max(1e-9)
+    }
+
+    /// After an optimiser step on `n` samples with mean loss `loss` at learning rate `lr`.
+    pub(crate) fn add(&mut self, loss: f64, n: usize, lr: f64) {
+        self.loss_sum += loss * n as f64;
+        self.seen += n;
+        self.bar.set_message(format!(
+            "loss {:.4} lr {lr:.2e} {:.1} samples/s",
+            self.loss_sum / self.seen as f64,
+            self.rate()
+        ));
+        self.bar.inc(1);
+    }
+
+    /// The epoch's mean training loss (an error when it is not finite) and samples/s.
+    pub(crate) fn finish(self) -> Result<(f64, f64)> {
+        let samples_per_s = self.rate();
+        self.bar.finish_and_clear();
+        let train_loss = self.loss_sum / self.seen.max(1) as f64;
+        if !train_loss.is_finite() {
+            return Err(Error::Data(format!(
+                "{}training loss became {train_loss} at epoch {}",
+                self.label, self.epoch
+            )));
+        }
+        Ok((train_loss, samples_per_s))
+    }
+}
+
+/// The lowest score so far and the epochs since it (validation loss, or training loss
+/// without a validation split).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Best {
+    pub loss: f64,
+    pub epochs_since: usize,
+}
+
+impl Best {
+    pub(crate) fn new() -> Self {
+        Self {
+            loss: f64::INFINITY,
+            epochs_since: 0,
+        }
+    }
+
+    /// Records an epoch's score; true when it is the new lowest.
+    pub(crate) fn record(&mut self, score: f64) -> bool {
+        if score < self.loss {
+            *self = Self {
+                loss: score,
+                epochs_since: 0,
+            };
+            true
+        } else {
+            self.epochs_since += 1;
+            false
+        }
+    }
+
+    /// Early stopping: `patience` epochs without a new lowest (0 never stops).
+    pub(crate) fn stops(&self, patience: usize) -> bool {
+        patience > 0 && self.epochs_since >= patience
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn best_counts_epochs_since_the_lowest_score() {
+        let mut best = Best::new();
+        assert!(best.record(2.0));
+        assert!(!best.record(2.0));
+        assert!(!best.record(3.0));
+        assert_eq!(best.epochs_since, 2);
+        assert!(best.stops(2) && !best.stops(3) && !best.stops(0));
+        assert!(best.record(1.0));
+        assert_eq!((best.loss, best.epochs_since), (1.0, 0));
+    }
+
+    #[test]
+    fn epoch_order_is_a_seeded_permutation() {
+        let (_, a) = epoch_order(7, 3, 50);
+        let (_, b) = epoch_order(7, 3, 50);
+        let (_, c) = epoch_order(7, 4, 50);
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        let mut sorted = a.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..50).collect::<Vec<_>>());
+    }
+}
