@@ -41,7 +41,6 @@ mod epochs;
 pub mod error;
 pub mod model;
 pub mod normalizer;
-pub mod open_loop;
 pub mod policy;
 pub mod resnet;
 mod resume;
