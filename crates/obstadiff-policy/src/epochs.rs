@@ -4,6 +4,7 @@
 
 use std::time::Instant;
 
+use burn::tensor::Tensor;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -19,6 +20,15 @@ pub(crate) fn epoch_order(seed: u64, epoch: usize, n: usize) -> (ChaCha8Rng, Vec
     let mut order: Vec<usize> = (0..n).collect();
     order.shuffle(&mut rng);
     (rng, order)
+}
+
+/// The value of a one-element loss tensor.
+pub(crate) fn scalar(t: Tensor<1>) -> Result<f64> {
+    let v: Vec<f32> = t
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| Error::Data(format!("reading the loss: {e:?}")))?;
+    Ok(v.first().copied().map_or(f64::NAN, f64::from))
 }
 
 /// One epoch's progress bar and running mean training loss. `label` starts the bar's

@@ -1,9 +1,13 @@
 //! The `resume.bin` container both trainers write after every epoch: a 16-byte tag naming
 //! the trainer, the little-endian length of a JSON header (counters, configs, log), the
 //! header, then the binary blobs (weights, optimiser state) whose sizes the header holds.
+//! The weights are burn module records ([`record_bytes`], [`load_record`]).
 
 use std::path::Path;
 
+use burn::module::Module;
+use burn::store::ModuleRecord;
+use burn::tensor::Bytes;
 use obstadiff_core::config::write_atomic;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -62,6 +66,24 @@ pub(crate) fn read_resume<H: DeserializeOwned>(
         off += size;
     }
     Ok((state, blobs))
+}
+
+/// The weights of `model` as a burn record blob.
+pub(crate) fn record_bytes<M: Module>(model: M) -> Result<Vec<u8>> {
+    let bytes = model
+        .into_record()
+        .into_bytes()
+        .map_err(|e| Error::Data(format!("serialising weights: {e:?}")))?;
+    Ok(bytes.to_vec())
+}
+
+/// `model` with the weights of a [`record_bytes`] blob read from the resume file `path`.
+pub(crate) fn load_record<M: Module>(path: &Path, model: M, bytes: &[u8]) -> Result<M> {
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec()))
+        .map_err(|e| Error::checkpoint(path, format!("{e:?}")))?;
+    model
+        .try_load_record(record)
+        .map_err(|e| Error::checkpoint(path, format!("{e:?}")))
 }
 
 #[cfg(test)]

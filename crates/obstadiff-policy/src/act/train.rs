@@ -16,7 +16,6 @@ use std::path::Path;
 
 use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams};
-use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
 use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
@@ -29,8 +28,8 @@ use super::data::{ActBatch, ActNormalizer, Demonstrations, make_batch};
 use super::model::ActModel;
 use crate::checkpoint::{config_mismatch, save_checkpoint};
 use crate::config::POSE_DIM;
-use crate::epochs::{Best, EpochMeter, epoch_order};
-use crate::resume::{read_resume, write_resume};
+use crate::epochs::{Best, EpochMeter, epoch_order, scalar};
+use crate::resume::{load_record, read_resume, record_bytes, write_resume};
 use crate::train::{EpochLog, TrainReport, write_log};
 use crate::{Error, Result};
 
@@ -80,14 +79,6 @@ fn tensors(
     (images, states, actions)
 }
 
-fn scalar(t: Tensor<1>) -> Result<f64> {
-    let v: Vec<f32> = t
-        .into_data()
-        .try_to_vec::<f32>()
-        .map_err(|e| Error::Data(format!("reading the loss: {e:?}")))?;
-    Ok(v.first().copied().map_or(f64::NAN, f64::from))
-}
-
 /// Mean validation loss over every window of `sampler`: the L1 error of what the policy
 /// deploys (dropout off, `z = 0`).
 fn evaluate<D: Demonstrations + ?Sized>(
@@ -108,14 +99,6 @@ fn evaluate<D: Demonstrations + ?Sized>(
         n += batch.size;
     }
     Ok(sum / n.max(1) as f64)
-}
-
-fn record_bytes(model: ActModel) -> Result<Vec<u8>> {
-    Ok(model
-        .into_record()
-        .into_bytes()
-        .map_err(|e| Error::Data(format!("serialising weights: {e:?}")))?
-        .to_vec())
 }
 
 /// The stored training config must agree with the current one except for when to stop.
@@ -197,11 +180,7 @@ pub fn train_act<D: Demonstrations + ?Sized>(
                 mismatch,
             });
         }
-        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(model_blob))
-            .map_err(|e| Error::checkpoint(&resume_path, format!("{e:?}")))?;
-        model = model
-            .try_load_record(record)
-            .map_err(|e| Error::checkpoint(&resume_path, format!("{e:?}")))?;
+        model = load_record(&resume_path, model, &model_blob)?;
         optim = optim
             .from_bytes(Bytes::from_bytes_vec(optim_blob))
             .map_err(|e| Error::checkpoint(&resume_path, format!("optimiser state: {e:?}")))?;
