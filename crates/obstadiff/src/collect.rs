@@ -17,10 +17,10 @@ use std::sync::mpsc;
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use obstadiff_core::dataset::{DatasetHeader, DatasetWriter, Manifest, Resolution};
+use obstadiff_core::dataset::{DatasetHeader, DatasetWriter, Resolution};
 use obstadiff_sim::expert::{
-    Bottleneck, Demo, DemoParams, ExpertError, alignment_demo, bottleneck, interaction_demo,
-    replay_scene_index,
+    Bottleneck, CAMERA_STANDOFF_M, Demo, DemoParams, ExpertError, alignment_demo, bottleneck,
+    interaction_demo, replay_scene_index,
 };
 use obstadiff_sim::trials::Trial;
 use obstadiff_sim::{Sawyer, SimConfig, World, training_trial};
@@ -30,7 +30,9 @@ use serde_json::json;
 use crate::config::{CollectConfig, Config};
 
 /// One episode to record, with its scene's bottleneck.
-#[derive(Clone, Copy, Debug)]
+// A collection has about a hundred jobs: the variants' size difference costs nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug)]
 enum Job {
     Alignment {
         episode: usize,
@@ -39,10 +41,14 @@ enum Job {
     },
     Interaction {
         entry: usize,
-        trial: Trial,
-        bottleneck: Bottleneck,
+        /// The entry's scene, then the scenes tried in turn if no demonstration from it
+        /// succeeds (a perturbed start can leave every attempt in foliage).
+        candidates: Vec<(Trial, Bottleneck)>,
     },
 }
+
+/// Scenes an interaction job may try, its own first.
+const REPLAY_CANDIDATES: usize = 3;
 
 const REPLAY_SEED: u64 = 0x4e70_1a7e;
 
@@ -67,23 +73,37 @@ impl Job {
                 splitmix(c.seed ^ splitmix(*episode as u64)),
                 p,
             ),
-            Job::Interaction {
-                entry,
-                trial,
-                bottleneck,
-            } => interaction_demo(
-                sim,
-                trial,
-                bottleneck,
-                splitmix(c.seed ^ REPLAY_SEED ^ splitmix(*entry as u64)),
-                p,
-            ),
+            Job::Interaction { entry, candidates } => {
+                let seed = splitmix(c.seed ^ REPLAY_SEED ^ splitmix(*entry as u64));
+                let mut result = Err(ExpertError::GaveUp {
+                    trial: String::new(),
+                    attempts: 0,
+                });
+                for (trial, bottleneck) in candidates {
+                    result = interaction_demo(sim, trial, bottleneck, seed, p);
+                    if !matches!(result, Err(ExpertError::GaveUp { .. })) {
+                        break;
+                    }
+                }
+                result
+            }
         }
     }
 
     fn trial(&self) -> &Trial {
         match self {
-            Job::Alignment { trial, .. } | Job::Interaction { trial, .. } => trial,
+            Job::Alignment { trial, .. } => trial,
+            Job::Interaction { candidates, .. } => &candidates[0].0,
+        }
+    }
+
+    /// Whether a recorded scene is one this job may have recorded.
+    fn may_record(&self, id: &serde_json::Value) -> bool {
+        match self {
+            Job::Alignment { trial, .. } => *id == json!(trial.id.to_string()),
+            Job::Interaction { candidates, .. } => candidates
+                .iter()
+                .any(|(t, _)| *id == json!(t.id.to_string())),
         }
     }
 }
@@ -140,23 +160,32 @@ fn plan(cfg: &Config) -> Result<Plan> {
             None => skipped.push(trial),
         }
     }
-    let mut inter = Vec::new();
-    for entry in 0..c.n_replay {
-        if align.is_empty() {
-            break;
-        }
-        let j = replay_scene_index(entry, c.n_replay, align.len());
-        if let Job::Alignment {
-            trial, bottleneck, ..
-        } = align[j]
-        {
-            inter.push(Job::Interaction {
+    // The replay entries start from bottlenecks at the nominal stand-off only. The switch
+    // fires as soon as the target is within ε_d of the deepest entry's g0 depth, so a single
+    // entry recorded from farther away made every trial switch early, before the tool was
+    // on its approach axis (measured on the quick preset: the one entry at 0.36 m was
+    // chosen in all 55 trials that switched, and 42 of them then collided).
+    let nominal: Vec<(Trial, Bottleneck)> = align
+        .iter()
+        .filter_map(|job| match job {
+            Job::Alignment {
+                trial, bottleneck, ..
+            } if bottleneck.standoff_m == CAMERA_STANDOFF_M => Some((*trial, *bottleneck)),
+            _ => None,
+        })
+        .collect();
+    let inter = (0..c.n_replay)
+        .filter(|_| !nominal.is_empty())
+        .map(|entry| {
+            let first = replay_scene_index(entry, c.n_replay, nominal.len());
+            Job::Interaction {
                 entry,
-                trial,
-                bottleneck,
-            });
-        }
-    }
+                candidates: (0..REPLAY_CANDIDATES.min(nominal.len()))
+                    .map(|k| nominal[(first + k) % nominal.len()])
+                    .collect(),
+            }
+        })
+        .collect();
     Ok(Plan {
         align,
         inter,
@@ -164,23 +193,25 @@ fn plan(cfg: &Config) -> Result<Plan> {
     })
 }
 
-/// The committed episodes must be the ones this configuration would record first.
-fn check_committed(m: &Manifest, align: &[Job], inter: &[Job], dir: &Path) -> Result<()> {
-    let same = |scenes: &[serde_json::Value], jobs: &[Job]| {
-        scenes.len() <= jobs.len()
-            && scenes
-                .iter()
-                .zip(jobs)
-                .all(|(s, j)| s["trial"] == json!(j.trial().id.to_string()))
-    };
-    if !same(&m.scenes, align) || !same(&m.replay_scenes, inter) {
-        bail!(
-            "{}: the episodes already collected there do not match this [collect] configuration \
-             (configs, poses or replay count changed); use another --out",
-            dir.display()
-        );
+/// Where a resumed collection continues in `jobs`: after the last job whose scene is
+/// committed. The committed scenes must be, in order, scenes of these jobs (jobs that gave
+/// up are missing from them); anything else means the configuration changed.
+fn resume_point(committed: &[serde_json::Value], jobs: &[Job], dir: &Path) -> Result<usize> {
+    let mut next = 0;
+    for scene in committed {
+        let Some(k) = jobs[next..]
+            .iter()
+            .position(|j| j.may_record(&scene["trial"]))
+        else {
+            bail!(
+                "{}: the episodes already collected there do not match this [collect] \
+                 configuration (configs, poses or replay count changed); use another --out",
+                dir.display()
+            );
+        };
+        next += k + 1;
     }
-    Ok(())
+    Ok(next)
 }
 
 /// What a collection did.
@@ -194,6 +225,9 @@ pub struct CollectSummary {
     pub new_replay: u64,
     /// Training scenes left out for want of a bottleneck pose.
     pub skipped_scenes: u64,
+    /// Jobs of this run left out because the demonstrator gave up on them (no plan or no
+    /// clean demonstration in `collect.max_attempts` attempts).
+    pub given_up: u64,
 }
 
 /// Runs (or resumes) the collection into `out`. `stop_after` limits how many new
@@ -219,13 +253,15 @@ pub fn collect(
         inter,
         skipped,
     } = plan(cfg)?;
-    check_committed(writer.manifest(), &align, &inter, out)?;
-    let counts = writer.manifest().counts;
-    let todo: Vec<Job> = align[counts.episodes as usize..]
+    let m = writer.manifest();
+    let align_from = resume_point(&m.scenes, &align, out)?;
+    let inter_from = resume_point(&m.replay_scenes, &inter, out)?;
+    let counts = m.counts;
+    let todo: Vec<Job> = align[align_from..]
         .iter()
-        .chain(&inter[counts.replay_entries as usize..])
-        .copied()
+        .chain(&inter[inter_from..])
         .take(stop_after.unwrap_or(usize::MAX))
+        .cloned()
         .collect();
     let bar = if progress {
         ProgressBar::new(todo.len() as u64)
@@ -264,6 +300,7 @@ pub fn collect(
         new_episodes: 0,
         new_replay: 0,
         skipped_scenes: skipped.len() as u64,
+        given_up: 0,
     };
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
@@ -290,24 +327,37 @@ pub fn collect(
                 }
             });
         });
-        // Append in order as results arrive.
-        let mut pending: BTreeMap<usize, Demo> = BTreeMap::new();
+        // Append in order as results arrive; a job the demonstrator gave up on is left out
+        // (and listed), any other error stops the collection.
+        let mut pending: BTreeMap<usize, Option<Demo>> = BTreeMap::new();
         let mut written = 0usize;
         let result = (|| -> Result<()> {
             for (j, demo) in rx.iter() {
-                let demo = demo.with_context(|| {
-                    format!(
-                        "recording {} ({})",
-                        todo[j].trial().id,
-                        todo[j].trial().description()
-                    )
-                })?;
+                let demo = match demo {
+                    Err(e @ ExpertError::GaveUp { .. }) => {
+                        bar.println(format!("left out: {e}"));
+                        None
+                    }
+                    other => Some(other.with_context(|| {
+                        format!(
+                            "recording {} ({})",
+                            todo[j].trial().id,
+                            todo[j].trial().description()
+                        )
+                    })?),
+                };
                 pending.insert(j, demo);
                 while let Some(demo) = pending.remove(&written) {
-                    append(&mut writer, &todo[written], demo)?;
-                    match todo[written] {
-                        Job::Alignment { .. } => summary.new_episodes += 1,
-                        Job::Interaction { .. } => summary.new_replay += 1,
+                    match (demo, &todo[written]) {
+                        (None, _) => summary.given_up += 1,
+                        (Some(demo), job @ Job::Alignment { .. }) => {
+                            append(&mut writer, job, demo)?;
+                            summary.new_episodes += 1;
+                        }
+                        (Some(demo), job @ Job::Interaction { .. }) => {
+                            append(&mut writer, job, demo)?;
+                            summary.new_replay += 1;
+                        }
                     }
                     written += 1;
                     bar.inc(1);
@@ -327,7 +377,7 @@ pub fn collect(
         result
     })?;
     bar.finish();
-    if (summary.new_episodes + summary.new_replay) as usize != todo.len() {
+    if (summary.new_episodes + summary.new_replay + summary.given_up) as usize != todo.len() {
         bail!("collection stopped before all episodes were recorded");
     }
     Ok(summary)

@@ -14,7 +14,7 @@ use image::{Rgb, RgbImage, imageops};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Vector3;
 use obstadiff_core::ReplayLibrary;
-use obstadiff_core::env::{Event, Setting, TrialId};
+use obstadiff_core::env::{Environment, Event, Setting, TrialId};
 use obstadiff_core::metrics::{Summary, TrialOutcome, summarize};
 use obstadiff_core::policy::Policy;
 use obstadiff_sim::detector::SimDetector;
@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::cmd::tob::{save_png, write_text};
 use crate::config::Config;
-use crate::runtime::{EpisodeLog, Runtime, RuntimeParams};
+use crate::runtime::{Ending, EpisodeLog, Runtime, RuntimeParams};
 use crate::{charts, report, scene_view};
 
 /// What to evaluate and where the results go.
@@ -40,6 +40,14 @@ pub struct EvalJob<'a> {
     /// Identifies the controller and its settings; saved trials with another
     /// fingerprint are run again.
     pub fingerprint: String,
+}
+
+/// What a controller factory gives for one trial: the controller, or why the trial cannot
+/// start (a reference controller with no bottleneck pose or no plan). A trial that cannot
+/// start is recorded as failed with that reason and the arm at home.
+pub enum TrialController<P> {
+    Run(P),
+    CannotStart(&'static str),
 }
 
 /// One saved trial.
@@ -81,7 +89,7 @@ pub fn runtime_params(cfg: &Config) -> RuntimeParams {
 pub fn evaluate<P, F>(job: &EvalJob<'_>, make_policy: F) -> Result<(Summary, Vec<TrialOutcome>)>
 where
     P: Policy,
-    F: Fn(&Trial) -> Result<P> + Sync,
+    F: Fn(&Trial) -> Result<TrialController<P>> + Sync,
 {
     let cfg = job.config;
     let logs = job.out.join("logs");
@@ -171,15 +179,29 @@ fn run_trial<P, F>(
 ) -> Result<(TrialOutcome, EpisodeLog, World)>
 where
     P: Policy,
-    F: Fn(&Trial) -> Result<P>,
+    F: Fn(&Trial) -> Result<TrialController<P>>,
 {
     let trial = obstadiff_sim::trial(id, cfg.sim.greenhouse_seed)?;
     let mut env = GreenhouseEnv::new(cfg.sim.clone())?;
     let novel = trial.spec.target.variety != Variety::Purple;
     let seed = cfg.eval.seed ^ (id.index as u64) ^ ((id.setting as u64) << 32);
     let mut detector = SimDetector::new(cfg.detector.clone(), novel, seed)?;
-    let mut policy = make_policy(&trial)?;
-    let log = runtime.run_episode(&mut env, &trial, &mut detector, &mut policy)?;
+    let log = match make_policy(&trial)? {
+        TrialController::Run(mut policy) => {
+            runtime.run_episode(&mut env, &trial, &mut detector, &mut policy)?
+        }
+        TrialController::CannotStart(reason) => {
+            let home = env.reset(&trial)?.ee_pose;
+            EpisodeLog {
+                steps: Vec::new(),
+                ending: Ending::NotStarted(reason.to_string()),
+                duration_s: 0.0,
+                switch_step: None,
+                replay_entry: None,
+                ee_path: vec![home],
+            }
+        }
+    };
     let world = env
         .world()
         .cloned()
@@ -290,7 +312,7 @@ mod tests {
             out: out.clone(),
             fingerprint: "hold-v1".into(),
         };
-        let (summary, outcomes) = evaluate(&job, |_| Ok(Hold)).unwrap();
+        let (summary, outcomes) = evaluate(&job, |_| Ok(TrialController::Run(Hold))).unwrap();
         assert_eq!(summary.pooled.n, 2);
         assert_eq!(summary.pooled.success, 0);
         assert!(
@@ -311,7 +333,7 @@ mod tests {
             assert!(out.join(f).exists(), "{f}");
         }
         // A rerun with the same fingerprint reuses the saved trials without running the policy.
-        let (again, _) = evaluate(&job, |_| -> Result<Hold> {
+        let (again, _) = evaluate(&job, |_| -> Result<TrialController<Hold>> {
             anyhow::bail!("must not be called")
         })
         .unwrap();
@@ -321,7 +343,28 @@ mod tests {
             fingerprint: "hold-v2".into(),
             ..job
         };
-        assert!(evaluate(&job, |_| -> Result<Hold> { anyhow::bail!("called") }).is_err());
+        assert!(
+            evaluate(&job, |_| -> Result<TrialController<Hold>> {
+                anyhow::bail!("called")
+            })
+            .is_err()
+        );
+        // A controller that cannot start fails its trial with its reason; the arm stays home.
+        let job = EvalJob {
+            fingerprint: "hold-v3".into(),
+            ..job
+        };
+        let (_, outcomes) = evaluate(&job, |t| {
+            Ok(if t.id.index == 2 {
+                TrialController::CannotStart("no_plan")
+            } else {
+                TrialController::Run(Hold)
+            })
+        })
+        .unwrap();
+        let reasons: Vec<_> = outcomes.iter().map(|o| o.violation.as_deref()).collect();
+        assert_eq!(reasons, [Some("timeout"), Some("no_plan")]);
+        assert!(outcomes.iter().all(|o| !o.success && !o.collision));
         assert_eq!(trial_ids(&Setting::EVAL, None).len(), 61);
         assert_eq!(trial_ids(&[Setting::Tag], Some(3)).len(), 3);
     }

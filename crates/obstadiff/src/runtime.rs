@@ -87,6 +87,9 @@ pub enum Ending {
     ReplayExhausted,
     /// `max_steps` elapsed.
     StepLimit,
+    /// The controller could not start (a reference controller without a bottleneck pose
+    /// or a plan); the arm never moved.
+    NotStarted(String),
 }
 
 /// The full record of one episode.
@@ -119,6 +122,7 @@ impl EpisodeLog {
             Ending::EnvironmentDone => Some("environment_done".into()),
             Ending::ReplayExhausted => Some("replay_exhausted".into()),
             Ending::StepLimit => Some(Violation::Timeout.name().to_string()),
+            Ending::NotStarted(reason) => Some(reason.clone()),
         };
         let actions: Vec<Pose> = self.steps.iter().map(|s| s.commanded).collect();
         let clearance = self

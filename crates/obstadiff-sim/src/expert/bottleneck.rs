@@ -33,7 +33,7 @@
 //!    (no stereo shadow of a near leaf over it).
 //!
 //! On the training scenes and trial sets of greenhouse seed 2025 this finds a bottleneck
-//! in 78/90 training scenes, 17/20 TPG, 19/21 OLG and 19/20 TAG trials. The rest (mostly
+//! in 76/90 training scenes, 16/20 TPG, 19/21 OLG and 18/20 TAG trials. The rest (mostly
 //! on the third training obstacle configuration, the fruit behind the bushy plant) have no
 //! free candidate: every line of sight that clears the foliage leads the approach through
 //! stems (see the crate README). `obstadiff collect` leaves those training scenes out and
@@ -183,8 +183,19 @@ fn depth_visible(world: &World, arm: &Sawyer, q: &Joints) -> bool {
 /// robot part, metres (room for the start perturbation and the tremor of the demos).
 pub const APPROACH_STEM_CLEARANCE_M: f64 = 0.004;
 /// Along the interaction approach, foliage may be brushed to this depth, metres (the
-/// environment fails a trial at `sim.penetration_limit_m`, 0.03 by default).
+/// environment fails a trial at `sim.penetration_limit_m`, 0.03 by default). Measured
+/// trade-off (quick preset, expert controller): with no brushing allowed (4 mm clearance
+/// from foliage too) 34 of 90 training scenes and 20 of 61 trials have no bottleneck and
+/// the expert row is TSR 41 % / OCR 25 %; with 1 cm, 14 and 8, and TSR 61 % / OCR 49 %
+/// (every collision in the replay). We keep the benchmark mostly solvable.
 pub const APPROACH_FOLIAGE_DEPTH_M: f64 = 0.01;
+/// How much closer than the environment's touch distance the interaction demonstrations
+/// press the tip, metres: the teacher touches the fruit's surface itself, not just comes
+/// within `sim.touch_distance_m` (0.01) of it. A replayed entry then ends about this far
+/// past the point where the evaluation counts a touch; without it every entry ended
+/// exactly at its own scene's touch and fell 0.5–1 cm short in 26 of 61 expert trials
+/// (the switch fires up to ε_d = 5 mm farther away than the entry's g0, and fruits differ).
+pub const INTERACTION_PRESS_M: f64 = 0.01;
 /// Length of the approach's substeps between two IK solves and contact checks, metres.
 const APPROACH_SUBSTEP_M: f64 = 0.005;
 
@@ -206,12 +217,13 @@ pub fn interaction_aim(world: &World, tip: &V3) -> V3 {
 /// Whether the interaction from the arm at `q` is free: the tip moves straight to
 /// [`interaction_aim`] at constant orientation (as the demonstrations and the replayed
 /// entries do) until it is within the default `sim.touch_distance_m` of the fruit; along
-/// the way, checked every [`APPROACH_SUBSTEP_M`] with IK continuous from `q`, every robot
+/// the way, until [`INTERACTION_PRESS_M`] closer still (as the demonstrations press), checked
+/// every [`APPROACH_SUBSTEP_M`] with IK continuous from `q`, every robot
 /// part (links, gripper, camera) stays [`APPROACH_STEM_CLEARANCE_M`] from stems and rigid
 /// structures and brushes foliage no deeper than [`APPROACH_FOLIAGE_DEPTH_M`].
 pub fn approach_is_free(world: &World, arm: &Sawyer, q: &Joints) -> bool {
     let ik = IkParams::default();
-    let touch = SimConfig::default().touch_distance_m;
+    let touch = SimConfig::default().touch_distance_m - INTERACTION_PRESS_M;
     let start = arm.tip_pose(q);
     let aim = interaction_aim(world, &start.position);
     let length = (aim - start.position).norm();
@@ -354,7 +366,9 @@ mod tests {
             assert!(view.dot(&(fruit - cam.position).normalize()) > 0.9999);
             let down = (-V3::z() - view * (-V3::z()).dot(&view)).normalize();
             let image_down = cam.rotation * V3::y();
-            assert!((image_down.dot(&down) - b.roll_deg.to_radians().cos()).abs() < 1e-6);
+            // To first order in IK's rotation tolerance where the roll is not zero.
+            let tol = 1e-6 + IkParams::default().rotation_tolerance;
+            assert!((image_down.dot(&down) - b.roll_deg.to_radians().cos()).abs() < tol);
             assert!(b.clearance >= BOTTLENECK_CLEARANCE_M);
             assert!(approach_is_free(&w, &arm, &b.joints));
         }

@@ -164,7 +164,8 @@ struct Node {
 /// [`PlannerParams::entry_m`] along its tool z, and the path ends with the straight slide
 /// from there into the goal: a goal in a narrow gap of the foliage (the bottleneck, whose
 /// camera looks through the gap along tool z) is hard to hit from a random tree node but
-/// easy to enter along its axis. If that fails, the RRT aims at the goal itself.
+/// easy to enter along its axis. If that fails (also with half the entry distance), the RRT
+/// aims at the goal itself.
 pub fn plan(
     checker: &Checker<'_>,
     q0: &Joints,
@@ -172,28 +173,52 @@ pub fn plan(
     goal: &Pose,
     rng: &mut ChaCha8Rng,
 ) -> Option<PlannedPath> {
-    let entry = Pose::new(
-        goal.position - goal.rotation * V3::z() * checker.params.entry_m,
-        goal.rotation,
-    );
-    let through_entry = rrt(checker, q0, start, &entry, rng).and_then(|mut w| {
-        w.push(*goal);
-        checker.follow_path(q0, &w).map(|_| w)
-    });
-    let waypoints = match through_entry {
-        Some(w) => w,
-        None => rrt(checker, q0, start, goal, rng)?,
+    // The slide from the entry into the goal is kept as it is: shortcutting or smoothing
+    // it would turn the tool while it enters the gap, and the switch to the replayed
+    // interaction fires on this slide (a few cm before the goal, where the target depth
+    // first meets the library's; see `obstadiff_core::switching`), so the tool must
+    // already look along the goal's axis there. Where the arm cannot slide the full entry
+    // distance (an obstacle near the arm behind the goal), half of it is tried.
+    for fraction in [1.0, 0.5] {
+        let entry = Pose::new(
+            goal.position - goal.rotation * V3::z() * (fraction * checker.params.entry_m),
+            goal.rotation,
+        );
+        let approach = rrt(checker, q0, start, &entry, rng).filter(|w| {
+            let mut full = w.clone();
+            full.push(*goal);
+            checker.follow_path(q0, &full).is_some()
+        });
+        if let Some(approach) = approach {
+            return shortcut_and_smooth(checker, q0, approach, &[*goal], rng);
+        }
+    }
+    let direct = rrt(checker, q0, start, goal, rng)?;
+    shortcut_and_smooth(checker, q0, direct, &[], rng)
+}
+
+/// Shortcuts and smooths `waypoints`, then appends `tail` unchanged; keeps the smoothest
+/// variant whose whole path (tail included) is valid.
+fn shortcut_and_smooth(
+    checker: &Checker<'_>,
+    q0: &Joints,
+    waypoints: Vec<Pose>,
+    tail: &[Pose],
+    rng: &mut ChaCha8Rng,
+) -> Option<PlannedPath> {
+    let with_tail = |mut w: Vec<Pose>| {
+        w.extend_from_slice(tail);
+        w
     };
-    let waypoints = shortcut(checker, q0, waypoints, rng);
+    let waypoints = shortcut(checker, q0, waypoints, tail, rng);
     let rough = checker.follow_path(q0, &waypoints)?;
-    // Smooth the corners; keep the smoothest variant that is still valid.
     for passes in (1..=checker.params.smoothing_passes).rev().step_by(2) {
         let smooth = smooth_positions(&rough.poses, passes);
-        if let Some(path) = checker.follow_path(q0, &smooth) {
+        if let Some(path) = checker.follow_path(q0, &with_tail(smooth)) {
             return Some(path);
         }
     }
-    Some(rough)
+    checker.follow_path(q0, &with_tail(rough.poses))
 }
 
 fn rrt(
@@ -293,6 +318,7 @@ fn shortcut(
     checker: &Checker<'_>,
     q0: &Joints,
     mut path: Vec<Pose>,
+    tail: &[Pose],
     rng: &mut ChaCha8Rng,
 ) -> Vec<Pose> {
     for _ in 0..checker.params.shortcut_attempts {
@@ -303,7 +329,8 @@ fn shortcut(
         let j = rng.random_range(i + 2..path.len());
         let mut candidate = path[..=i].to_vec();
         candidate.extend_from_slice(&path[j..]);
-        if checker.follow_path(q0, &candidate).is_some() {
+        let with_tail: Vec<Pose> = candidate.iter().chain(tail).copied().collect();
+        if checker.follow_path(q0, &with_tail).is_some() {
             path = candidate;
         }
     }

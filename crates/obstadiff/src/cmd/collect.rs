@@ -30,13 +30,14 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     let s = collect(&cfg, &args.out, !args.quiet, None)?;
     println!(
         "{}: {} alignment demonstrations ({} new), {} replay trajectories ({} new); \
-         {} training scenes without a bottleneck pose left out",
+         {} training scenes without a bottleneck pose left out, {} demonstrations given up",
         args.out.display(),
         s.resumed_episodes + s.new_episodes,
         s.new_episodes,
         s.resumed_replay + s.new_replay,
         s.new_replay,
-        s.skipped_scenes
+        s.skipped_scenes,
+        s.given_up
     );
     cfg.save(&args.out.join("collect_config.toml"))?;
     Ok(())

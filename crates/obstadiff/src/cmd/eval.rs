@@ -7,17 +7,21 @@ use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Setting, TrialId};
 use obstadiff_core::metrics::Summary;
 use obstadiff_sim::arm::home_pose;
-use obstadiff_sim::expert::{DemoParams, bottleneck, expert_commands};
+use obstadiff_sim::expert::{DemoParams, ExpertError, bottleneck, expert_commands};
 use obstadiff_sim::{Sawyer, World};
 
 use crate::config::Config;
 use crate::controllers::{Expert, Straight};
-use crate::eval::{EvalJob, evaluate, trial_ids};
+use crate::eval::{EvalJob, TrialController, evaluate, trial_ids};
 use crate::run_dir::RunDir;
 use crate::run_policy::RunPolicy;
 
 /// Speed of the straight-line controller: 1.5 cm per 10 Hz step (0.15 m/s).
 const STRAIGHT_STEP_M: f64 = 0.015;
+
+/// The failure reason of a reference-controller trial whose scene has no free bottleneck
+/// pose (see `obstadiff_sim::expert::bottleneck`).
+const NO_BOTTLENECK: &str = "no_bottleneck";
 
 /// What drives the alignment stage.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -118,20 +122,17 @@ pub fn eval_run(
             );
             let horizon = cfg.policy.horizon;
             evaluate(&job(fp), |trial| {
-                // Without a bottleneck pose there is nowhere to go: the arm stays at home
-                // and the trial fails by timeout.
-                let goal = match bottleneck(&World::new(trial.scene()), &Sawyer::new()) {
-                    Some(b) => b.pose,
-                    None => {
-                        eprintln!("{}: no bottleneck pose; the arm stays at home", trial.id);
-                        home_pose()
-                    }
-                };
-                Ok(Straight {
-                    goal,
-                    step_m: STRAIGHT_STEP_M,
-                    horizon,
-                })
+                // Without a bottleneck pose there is nowhere to go.
+                Ok(
+                    match bottleneck(&World::new(trial.scene()), &Sawyer::new()) {
+                        Some(b) => TrialController::Run(Straight {
+                            goal: b.pose,
+                            step_m: STRAIGHT_STEP_M,
+                            horizon,
+                        }),
+                        None => TrialController::CannotStart(NO_BOTTLENECK),
+                    },
+                )
             })?
             .0
         }
@@ -146,23 +147,18 @@ pub fn eval_run(
                 ..DemoParams::default()
             };
             evaluate(&job(fp), |trial| {
-                // A trial without a bottleneck or a plan keeps the arm at home and fails by
-                // timeout; the reason is printed.
-                let commands = match bottleneck(&World::new(trial.scene()), &Sawyer::new()) {
-                    None => Err(format!("{}: no bottleneck pose", trial.id)),
-                    Some(b) => {
-                        let seed = cfg.eval.seed
-                            ^ ((trial.id.setting as u64) << 32)
-                            ^ trial.id.index as u64;
-                        expert_commands(&cfg.sim, trial, &b, seed, &params)
-                            .map_err(|e| e.to_string())
-                    }
+                let Some(b) = bottleneck(&World::new(trial.scene()), &Sawyer::new()) else {
+                    return Ok(TrialController::CannotStart(NO_BOTTLENECK));
                 };
-                let commands = commands.unwrap_or_else(|reason| {
-                    eprintln!("{reason}; the arm stays at home");
-                    Vec::new()
-                });
-                Ok(Expert::new(home_pose(), commands, horizon))
+                let seed =
+                    cfg.eval.seed ^ ((trial.id.setting as u64) << 32) ^ trial.id.index as u64;
+                Ok(match expert_commands(&cfg.sim, trial, &b, seed, &params) {
+                    Ok(commands) => {
+                        TrialController::Run(Expert::new(home_pose(), commands, horizon))
+                    }
+                    Err(ExpertError::GaveUp { .. }) => TrialController::CannotStart("no_plan"),
+                    Err(e) => return Err(e.into()),
+                })
             })?
             .0
         }
@@ -171,7 +167,7 @@ pub fn eval_run(
             RunPolicy::load(info.method, &checkpoint, &cfg)?;
             let fp = fingerprint(&cfg, controller, &checkpoint)?;
             evaluate(&job(fp), |_| {
-                RunPolicy::load(info.method, &checkpoint, &cfg)
+                RunPolicy::load(info.method, &checkpoint, &cfg).map(TrialController::Run)
             })?
             .0
         }
