@@ -41,6 +41,7 @@ mod epochs;
 pub mod error;
 pub mod model;
 pub mod normalizer;
+pub mod open_loop;
 pub mod policy;
 pub mod resnet;
 mod resume;

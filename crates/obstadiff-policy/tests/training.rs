@@ -76,35 +76,46 @@ fn history(episode: usize) -> ObsHistory {
 /// [16, 32] (GroupNorm(8) over 2 channels per group) the U-Net cannot fit even this data:
 /// after 2000 steps its ε-error at k = 80 was 0.17, ten times what the noise level allows
 /// without any conditioning, so its DDIM samples were ~0.7 off; at [64, 128] it is 0.01.
+/// 100 DDIM steps (the paper's): on an under-fitted net they land much closer than 10
+/// (`examples/overfit_probe.rs`, U-Net alone, 1500 steps × 32: 0.13 / 0.25 vs 0.47 / 0.65).
 fn overfit_policy() -> PolicyConfig {
     PolicyConfig {
         down_dims: vec![64, 128],
         step_embed_dim: 32,
+        num_inference_steps: 100,
         ..tiny_policy()
     }
 }
 
-/// Training loss falls ≥ 10× and the DDIM samples (10 steps, EMA weights from the `last`
-/// checkpoint) of both demonstrations' first window lie within 0.1 of the demonstrated
-/// positions (the x ramp spans [−1, 1], the episodes differ by 0.5 in y). Its own short
-/// schedule: lr 1e-3, 20 warm-up steps, EMA capped at 0.95 (Diffusion Policy's 500 warm-up
-/// steps and 0.9999 cap are for runs of 10⁵ steps).
+/// Training loss falls ≥ 10× and the DDIM samples (EMA weights from the `last` checkpoint)
+/// of both demonstrations' first window lie within 0.1 of the demonstrated positions (the x
+/// ramp spans [−1, 1], the episodes differ by 0.5 in y). Its own short schedule: batch 17
+/// (two steps per epoch over the 34 windows), lr 3e-3, 20 warm-up steps, EMA capped at 0.95
+/// (Diffusion Policy's 500 warm-up steps and 0.9999 cap are for runs of 10⁵ steps).
 ///
-/// Status: after these 1500 steps (≈ 5 min on 2 busy cores in release) the loss has fallen
-/// 25× and episode 0's samples are within 0.08, but episode 1's are still up to 0.9 off: the
-/// U-Net's ε-error at the noisiest steps (k ≥ 80) is ~7× what x_k alone allows, so the first
-/// DDIM steps start from a poor x0 estimate. EMA, cached-FiLM inference and the DDIM step
-/// were checked separately (ema.rs, unet.rs, scheduler.rs tests); it is a training budget
-/// problem, not a wiring one. `cargo test --release -p obstadiff-policy -- --ignored`.
+/// Status (12 Dec, release, 1 thread, load 6–9): after these 1500 steps (18 min) the loss
+/// fell 160× (1.07 → 0.0067) but episode 0's samples are still 0.49 off (the earlier
+/// setting, 1500 × 8 at lr 1e-3 and 10 DDIM steps: 0.08 and 0.9). Not a wiring bug:
+/// autodiff matches finite differences for every parameter (`examples/grad_check.rs`), the
+/// strided/transposed convolutions and Mish match naive loops (`examples/conv_reference.rs`),
+/// the U-Net is Diffusion Policy's `ConditionalUnet1D` line for line, and the U-Net alone
+/// with an ideal condition (poses + one-hot episode, `examples/overfit_probe.rs`) under-fits
+/// the same way. Its ε-MSE is flat over k = 30…90 (0.009 after 1500 × 8) and largest at
+/// k = 99, where the exact answer ε ≈ x_k does not depend on the condition: the limit is
+/// how far the net has fitted the near-identity x_k ↦ ε (every output passes the final
+/// block's GroupNorm), which DDIM's first step amplifies √(1 − ᾱ)/√ᾱ ≈ 7× into x0 (t = 90).
+/// The floor falls with the samples seen (0.0037 after 1500 × 32; lr 3e-3 > 1e-3 > 3e-4),
+/// so this test needs more steps than CI's minute allows.
+/// `cargo test --release -p obstadiff-policy --test training -- --ignored`.
 #[test]
-#[ignore = "slow (1500 steps); one demonstration's DDIM samples not yet within tolerance"]
+#[ignore = "slow (1500 steps, 18 min); DDIM samples still 0.49 off: ε-prediction needs more steps, see the doc"]
 fn tiny_policy_overfits_two_demonstrations() {
     let dir = tempfile::tempdir().unwrap();
     let policy = overfit_policy();
     let train_cfg = TrainConfig {
-        batch_size: 8,
-        epochs: 300,
-        lr: 1e-3,
+        batch_size: 17,
+        epochs: 750,
+        lr: 3e-3,
         warmup_steps: 20,
         ema_max_decay: 0.95,
         val_ratio: 0.0,
@@ -127,7 +138,6 @@ fn tiny_policy_overfits_two_demonstrations() {
         "last.safetensors",
         "resume.bin",
         "train_log.csv",
-        "loss.png",
         "config.toml",
         "normalizer.json",
     ] {
@@ -241,4 +251,46 @@ fn training_resumes_after_the_last_finished_epoch() {
     assert!(err.to_string().contains("policy.kernel_size"), "{err}");
     let csv = std::fs::read_to_string(dir.path().join("train_log.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4);
+}
+
+/// The open-loop report covers every window of the chosen episodes and measures the
+/// "hold the last observed pose" reference exactly (by hand: only x differs, by the ramp).
+#[test]
+fn open_loop_report_counts_windows_and_measures_holding() {
+    use obstadiff_policy::open_loop::open_loop_errors;
+    let dir = tempfile::tempdir().unwrap();
+    let policy = tiny_policy();
+    let train_cfg = TrainConfig {
+        batch_size: 16,
+        epochs: 1,
+        val_ratio: 0.0,
+        progress: false,
+        ..TrainConfig::default()
+    };
+    let report = train(&demos(), &policy, &train_cfg, dir.path(), false).unwrap();
+    let mut p = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
+    let r = open_loop_errors(&mut p, &demos(), &[0, 1], 1, 8).unwrap();
+    // LEN − 16 + 1 + 7 + 1 windows per episode.
+    assert_eq!(
+        (r.episodes, r.windows, r.ddim_steps),
+        (2, 2 * (LEN - 7), 10)
+    );
+    let mut want = Vec::new();
+    for _ep in 0..2 {
+        for offset in -1..=(LEN as isize - 9) {
+            let frame = |k: isize| (offset + k).clamp(0, LEN as isize - 1) as usize;
+            let held = frame(1).saturating_sub(1) as f64 / (LEN - 1) as f64;
+            for k in 1..9 {
+                want.push((frame(k) as f64 / (LEN - 1) as f64 - held).abs() * 1e3);
+            }
+        }
+    }
+    let mean = want.iter().sum::<f64>() / want.len() as f64;
+    assert!(
+        (r.hold_position_mm.mean - mean).abs() < 1e-3,
+        "{} vs {mean}",
+        r.hold_position_mm.mean
+    );
+    assert!(r.hold_angle_deg.max < 1e-3);
+    assert!(r.executed_position_mm.mean.is_finite() && r.horizon_angle_deg.max <= 180.0);
 }
