@@ -20,16 +20,11 @@
 //! loses at most the current epoch.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
-use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams};
-use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device};
-use indicatif::{ProgressBar, ProgressStyle};
 use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
-use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -39,10 +34,11 @@ use crate::checkpoint::{CheckpointMeta, save_checkpoint};
 use crate::config::{POSE_DIM, PolicyConfig, TrainConfig};
 use crate::data::TrainingSet;
 use crate::ema::{Ema, EmaConfig};
+use crate::epochs::{Best, EpochMeter, epoch_order, scalar};
 use crate::model::{Batch, DiffusionModel};
 use crate::normalizer::{MinMax, Normalizer};
 use crate::resnet::Crop;
-use crate::resume::{read_resume, write_resume};
+use crate::resume::{load_record, read_resume, record_bytes, write_resume};
 use crate::scheduler::NoiseSchedule;
 use crate::{Error, Result};
 
@@ -152,14 +148,6 @@ impl Batcher<'_> {
     }
 }
 
-fn scalar(t: burn::tensor::Tensor<1>) -> Result<f64> {
-    let v: Vec<f32> = t
-        .into_data()
-        .try_to_vec::<f32>()
-        .map_err(|e| Error::Data(format!("reading the loss: {e:?}")))?;
-    Ok(v.first().copied().unwrap_or(f32::NAN) as f64)
-}
-
 /// Mean loss over every window of `sampler`, with noise from a fixed seed.
 fn evaluate(
     model: &DiffusionModel,
@@ -192,22 +180,6 @@ pub(crate) fn write_log(path: &Path, log: &[EpochLog]) -> Result<()> {
     }
     write_atomic(path, s.as_bytes())?;
     Ok(())
-}
-
-fn record_bytes(model: DiffusionModel) -> Result<Vec<u8>> {
-    let bytes = model
-        .into_record()
-        .into_bytes()
-        .map_err(|e| Error::Data(format!("serialising weights: {e:?}")))?;
-    Ok(bytes.to_vec())
-}
-
-fn load_record(path: &Path, model: DiffusionModel, bytes: &[u8]) -> Result<DiffusionModel> {
-    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec()))
-        .map_err(|e| Error::checkpoint(path, format!("{e:?}")))?;
-    model
-        .try_load_record(record)
-        .map_err(|e| Error::checkpoint(path, format!("{e:?}")))
 }
 
 /// The training configs must agree with a resumed run's, except the stopping settings.
@@ -277,7 +249,7 @@ pub fn train(
         .with_weight_decay(train.weight_decay as f32)
         .init();
     let mut normalizer = fit_normalizer(data, &train_eps)?;
-    let (mut step, mut best_loss, mut epochs_since_best) = (0usize, f64::INFINITY, 0usize);
+    let (mut step, mut best) = (0usize, Best::new());
     let mut log: Vec<EpochLog> = Vec::new();
     let mut resumed_after = None;
 
@@ -307,8 +279,10 @@ pub fn train(
             .map_err(|e| Error::checkpoint(&resume_path, format!("optimiser state: {e:?}")))?;
         normalizer = state.normalizer;
         step = state.step;
-        best_loss = state.best_loss;
-        epochs_since_best = state.epochs_since_best;
+        best = Best {
+            loss: state.best_loss,
+            epochs_since: state.epochs_since_best,
+        };
         resumed_after = state.log.last().map(|r| r.epoch);
         log = state.log;
     }
@@ -345,32 +319,17 @@ pub fn train(
     let best_path = out_dir.join("best.safetensors");
     let last_path = out_dir.join("last.safetensors");
     let first_epoch = log.last().map_or(1, |r| r.epoch + 1);
-    let mut stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
+    let mut stopped_early = best.stops(train.patience);
 
     for epoch in first_epoch..=train.epochs {
         if stopped_early {
             break;
         }
-        let mut rng = ChaCha8Rng::seed_from_u64(
-            train.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64,
-        );
-        let mut order: Vec<usize> = (0..train_sampler.len()).collect();
-        order.shuffle(&mut rng);
+        let (mut rng, order) = epoch_order(train.seed, epoch, train_sampler.len());
         let mut crop_rng = ChaCha8Rng::seed_from_u64(
             train.seed.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ epoch as u64 ^ 0x6372_6f70,
         );
-        let bar = if train.progress {
-            ProgressBar::new(steps_per_epoch as u64)
-        } else {
-            ProgressBar::hidden()
-        };
-        bar.set_style(
-            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        bar.set_prefix(format!("epoch {epoch}/{}", train.epochs));
-        let started = Instant::now();
-        let (mut loss_sum, mut seen) = (0.0, 0usize);
+        let mut meter = EpochMeter::start("", epoch, train.epochs, steps_per_epoch, train.progress);
         let mut lr = cosine_lr(train.lr, step, train.warmup_steps, total_steps);
         for chunk in order.chunks(train.batch_size) {
             let batch = batcher.batch(&train_sampler, chunk, &mut rng);
@@ -380,35 +339,17 @@ pub fn train(
             model = optim.step(lr, model, grads);
             ema.update(&model);
             step += 1;
-            loss_sum += scalar(loss.inner())? * chunk.len() as f64;
-            seen += chunk.len();
-            let rate = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
-            bar.set_message(format!(
-                "loss {:.4} lr {lr:.2e} {rate:.1} samples/s",
-                loss_sum / seen as f64
-            ));
-            bar.inc(1);
+            meter.add(scalar(loss.inner())?, chunk.len(), lr);
         }
-        let samples_per_s = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
-        bar.finish_and_clear();
-        let train_loss = loss_sum / seen.max(1) as f64;
-        if !train_loss.is_finite() {
-            return Err(Error::Data(format!(
-                "training loss became {train_loss} at epoch {epoch}"
-            )));
-        }
+        let (train_loss, samples_per_s) = meter.finish()?;
         let val_loss = if val_sampler.is_empty() {
             None
         } else {
             Some(evaluate(&ema.model, &batcher, &val_sampler, train, &plain)?)
         };
         let score = val_loss.unwrap_or(train_loss);
-        if score < best_loss {
-            best_loss = score;
-            epochs_since_best = 0;
+        if best.record(score) {
             save_checkpoint(&best_path, &ema.model, &meta)?;
-        } else {
-            epochs_since_best += 1;
         }
         log.push(EpochLog {
             epoch,
@@ -439,19 +380,19 @@ pub fn train(
             normalizer: normalizer.clone(),
             step,
             ema_updates: ema.updates,
-            best_loss,
-            epochs_since_best,
+            best_loss: best.loss,
+            epochs_since_best: best.epochs_since,
             log: log.clone(),
             blob_sizes: blobs.each_ref().map(|b| b.len()),
         };
         write_resume(&resume_path, RESUME_MAGIC, &state, &blobs)?;
         save_checkpoint(&last_path, &ema.model, &meta)?;
         write_log(&out_dir.join("train_log.csv"), &log)?;
-        stopped_early = train.patience > 0 && epochs_since_best >= train.patience;
+        stopped_early = best.stops(train.patience);
     }
     Ok(TrainReport {
         log,
-        best_loss,
+        best_loss: best.loss,
         stopped_early,
         resumed_after,
         best_checkpoint: best_path,
