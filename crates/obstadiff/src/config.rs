@@ -243,7 +243,7 @@ mod tests {
         assert_eq!(p.switch, SwitchParams::default());
         assert_eq!((p.policy.obs_height, p.policy.obs_width), (240, 160));
         assert!(Config::load("quick", &["tob.widht=3".into()]).is_err());
-        let e = Config::load("quick", &["policy.obs_width=64".into()]).unwrap_err();
+        let e = Config::load("quick", &["policy.obs_width=80".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("tob.height/width"), "{e:#}");
         assert!(Config::load("/nonexistent.toml", &[]).is_err());
         let e = Config::load("quick", &["sim.image_width=320".into()]).unwrap_err();
