@@ -110,15 +110,7 @@ mod tests {
             m.visit(&mut s);
             s.0
         };
-        let config = PolicyConfig {
-            obs_height: 8,
-            obs_width: 8,
-            mask_channels: 16,
-            depth_channels: 16,
-            down_dims: vec![16, 32],
-            step_embed_dim: 16,
-            ..PolicyConfig::default()
-        };
+        let config = PolicyConfig::tiny();
         let device = burn::tensor::Device::flex();
         let model = DiffusionModel::new(&config, &device).unwrap();
         let mut ema = Ema::new(
@@ -152,15 +144,7 @@ mod tests {
         use crate::config::PolicyConfig;
         use crate::model::Batch;
         use burn::optim::{AdamWConfig, GradientsParams};
-        let config = PolicyConfig {
-            obs_height: 8,
-            obs_width: 8,
-            mask_channels: 16,
-            depth_channels: 16,
-            down_dims: vec![16, 32],
-            step_embed_dim: 16,
-            ..PolicyConfig::default()
-        };
+        let config = PolicyConfig::tiny();
         let ad = burn::tensor::Device::flex().autodiff();
         let mut model = DiffusionModel::new(&config, &ad).unwrap();
         let start = model.valid();
