@@ -40,9 +40,13 @@ fn dp_policy(image_input: ImageInput) -> PolicyConfig {
 /// Status: both fail as the ObstaDiff overfit test does (tests/training.rs), only worse.
 /// Measured (dev profile, 2 busy cores, ≈ 3 CPU-minutes each): the training loss falls 46×
 /// (DP(RGB) 1.106 → 0.024, DP(TOB) 1.079 → 0.023), but the largest position errors of the
-/// DDIM samples are 1.03 / 0.88 (DP(RGB), episodes 0 / 1) and 1.12 / 0.83 (DP(TOB)). The
-/// encoder differs from ObstaDiff's, the U-Net, scheduler and trainer do not; the U-Net's
-/// under-fitting is diagnosed in tests/training.rs.
+/// DDIM samples are 1.03 / 0.88 (DP(RGB), episodes 0 / 1) and 1.12 / 0.83 (DP(TOB)). With
+/// batch 17, 750 epochs, lr 3e-3 and 100 DDIM steps the loss falls 100× and the errors stay
+/// 1.27 / 1.12 and 1.22 / 0.92. An error of ~1.3 is the distance to the *other*
+/// demonstration (x ramps to ±0.65 within a chunk): the samples follow a demonstration, not
+/// the observation. The structured ObstaDiff policy after 500 steps does the same — from
+/// either episode's first frame, the DDIM noise seed decides which way x goes. The encoder
+/// differs from ObstaDiff's; the U-Net, scheduler and trainer do not.
 fn overfits(data: &TrainingSet, policy: &PolicyConfig) {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
