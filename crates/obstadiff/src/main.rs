@@ -42,6 +42,8 @@ enum Command {
     Train(cmd::train::TrainArgs),
     /// Evaluate a trained run on the TPG/OLG/TAG trial sets.
     Eval(cmd::eval::EvalArgs),
+    /// Compare a diffusion run's sampled chunks with the held-out demonstrations.
+    OpenLoop(cmd::open_loop::OpenLoopArgs),
     /// Train and evaluate all six methods: the Table 1 analogue.
     Reproduce(cmd::reproduce::ReproduceArgs),
     /// Simulator: list trial scenes, render a trial.
@@ -60,6 +62,7 @@ fn main() -> ExitCode {
         Command::Collect(args) => cmd::collect::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Eval(args) => cmd::eval::run(args),
+        Command::OpenLoop(args) => cmd::open_loop::run(args),
         Command::Dataset(args) => cmd::dataset::run(args),
         Command::Sim(args) => cmd::sim::run(args),
         Command::Bench(args) => cmd::bench::run(args),

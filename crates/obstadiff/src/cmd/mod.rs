@@ -4,6 +4,7 @@ pub mod bench;
 pub mod collect;
 pub mod dataset;
 pub mod eval;
+pub mod open_loop;
 pub mod quickstart;
 pub mod reproduce;
 pub mod sim;
