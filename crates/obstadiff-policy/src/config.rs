@@ -82,8 +82,9 @@ impl Default for PolicyConfig {
 }
 
 impl PolicyConfig {
-    /// The quick preset's proposed values: 96×128 TOBs and U-Net widths [64, 128, 256]
-    /// (PyTorch reference: 4.1 ms per DDIM step on 2 cores); everything else as the paper.
+    /// The size the PyTorch reference figures were measured at (96×128 TOBs, U-Net widths
+    /// [64, 128, 256]: 4.1 ms per DDIM step on 2 cores), for the criterion comparison; the
+    /// quick preset itself now trains at 48×64 (`configs/quick.toml`). Otherwise the paper.
     pub fn quick() -> Self {
         Self {
             obs_height: 96,
