@@ -210,7 +210,10 @@ fn main() {
             poses.extend(demo_action(ep, 0));
             let images = Tensor::<4>::from_data(TensorData::new(tobs, [2, 4, H, W]), &plain);
             let p = Tensor::<2>::from_data(TensorData::new(poses, [2, 7]), &plain);
-            let cond = eval.global_cond(images, p, 1, Crop::Center).unwrap();
+            let cond = eval
+                .encoder
+                .global_cond(images, p, 1, Crop::Center)
+                .unwrap();
             let truth: Vec<f32> = (0..16usize)
                 .flat_map(|k| demo_action(ep, k.saturating_sub(1)))
                 .collect();

@@ -57,18 +57,6 @@ impl DiffusionModel {
         Ok(Self { encoder, unet })
     }
 
-    /// Global condition `[B, T_o · D]` from `images [B·T_o, C, H, W]` and
-    /// `poses [B·T_o, 7]`; `crop` only matters to the ResNet encoder.
-    pub fn global_cond(
-        &self,
-        images: Tensor<4>,
-        poses: Tensor<2>,
-        batch: usize,
-        crop: Crop,
-    ) -> Result<Tensor<2>> {
-        self.encoder.global_cond(images, poses, batch, crop)
-    }
-
     /// Mean squared error between the true and the predicted noise.
     pub fn loss(
         &self,
@@ -104,7 +92,7 @@ impl DiffusionModel {
         let noisy =
             Tensor::<3>::from_data(TensorData::new(batch.noisy_actions.clone(), shape), device);
         let noise = Tensor::<3>::from_data(TensorData::new(batch.noise.clone(), shape), device);
-        let cond = self.global_cond(images, poses, b, crop)?;
+        let cond = self.encoder.global_cond(images, poses, b, crop)?;
         let pred = self.unet.forward(noisy, &batch.timesteps, cond);
         Ok((pred - noise).square().mean())
     }

@@ -117,6 +117,7 @@ impl DiffusionPolicy {
         let global = self
             .net
             .model
+            .encoder
             .global_cond(tobs, poses, batch, Crop::Center)?;
         Ok(Conditioning {
             batch,

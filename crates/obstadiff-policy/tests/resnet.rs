@@ -306,6 +306,7 @@ fn dp_rgbd_trains_one_epoch_and_plans_from_frames() {
     let model = DiffusionModel::new(&policy, &device).unwrap();
     assert!(matches!(model.encoder, ObsEncoder::Resnet(_)));
     let cond = model
+        .encoder
         .global_cond(
             Tensor::<4>::ones([4, 4, h, w], &device),
             Tensor::<2>::zeros([4, 7], &device),

@@ -174,10 +174,8 @@ fn tiny_policy_overfits_two_demonstrations() {
     }
 }
 
-#[test]
-fn checkpoint_round_trips_and_mismatch_is_named() {
-    let dir = tempfile::tempdir().unwrap();
-    let policy = tiny_policy();
+/// One epoch of `policy` on the two demonstrations, without validation, into `dir`.
+fn one_epoch(policy: &PolicyConfig, dir: &std::path::Path) -> obstadiff_policy::TrainReport {
     let train_cfg = TrainConfig {
         batch_size: 16,
         epochs: 1,
@@ -185,7 +183,14 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
         progress: false,
         ..TrainConfig::default()
     };
-    let report = train(&demos(), &policy, &train_cfg, dir.path(), false).unwrap();
+    train(&demos(), policy, &train_cfg, dir, false).unwrap()
+}
+
+#[test]
+fn checkpoint_round_trips_and_mismatch_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = tiny_policy();
+    let report = one_epoch(&policy, dir.path());
     let mut a = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
     let mut b = DiffusionPolicy::load(&report.last_checkpoint, Some(&policy)).unwrap();
     let h = history(0);
@@ -260,14 +265,7 @@ fn open_loop_report_counts_windows_and_measures_holding() {
     use obstadiff_policy::open_loop::open_loop_errors;
     let dir = tempfile::tempdir().unwrap();
     let policy = tiny_policy();
-    let train_cfg = TrainConfig {
-        batch_size: 16,
-        epochs: 1,
-        val_ratio: 0.0,
-        progress: false,
-        ..TrainConfig::default()
-    };
-    let report = train(&demos(), &policy, &train_cfg, dir.path(), false).unwrap();
+    let report = one_epoch(&policy, dir.path());
     let mut p = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
     let r = open_loop_errors(&mut p, &demos(), &[0, 1], 1, 8).unwrap();
     // LEN − 16 + 1 + 7 + 1 windows per episode.
