@@ -41,7 +41,7 @@ pub use arm::{Joints, Sawyer};
 pub use config::SimConfig;
 pub use env::GreenhouseEnv;
 pub use scene::{Scene, SceneSpec};
-pub use trials::{Trial, training_trial, trial, trials};
+pub use trials::{Trial, redrawn_training_trial, training_trial, trial, trials};
 pub use world::World;
 
 use obstadiff_core::env::TrialId;

@@ -9,8 +9,17 @@
 //!
 //! Target positions come from a Halton sequence over the target region; training uses
 //! indices 1..=90, TPG 101..=110, TAG 201..=220, so no evaluation pose is a training pose.
+//!
+//! The human teacher picks 30 *reachable* target poses per configuration. Where a training
+//! scene's pose leaves the expert no bottleneck pose, the collection redraws it
+//! ([`redrawn_training_trial`]): same obstacle configuration, same id and fruit
+//! orientation, a new fruit position uniform over the target region drawn from the scene
+//! seed with the redraw counter folded in (so also new target-plant leaves and light), at
+//! most [`TRAIN_MAX_REDRAWS`] times. The evaluation trials are never redrawn.
 
 use obstadiff_core::env::{Setting, TrialId};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::SimError;
@@ -21,6 +30,10 @@ use crate::scene::{ObstacleLayout, Scene, SceneSpec, TARGET_REGION, TargetPlacem
 pub const TRAIN_CONFIGS: usize = 3;
 /// Target poses per training configuration.
 pub const TRAIN_POSES_PER_CONFIG: usize = 30;
+
+/// Most redraws of one training scene's target pose (see [`redrawn_training_trial`]).
+/// With greenhouse seed 2025 no scene needs more than a few (see the crate README).
+pub const TRAIN_MAX_REDRAWS: usize = 12;
 
 const TRAIN_ORDERS: [[Species; 3]; 3] = [[B, T, S], [T, S, B], [S, B, T]];
 const TRAIN_SHIFTS: [[f64; 2]; 3] = [[0.0, 0.0], [0.02, -0.03], [-0.02, 0.03]];
@@ -110,6 +123,29 @@ pub fn training_trial(
         },
         greenhouse_seed,
     )
+}
+
+/// The training scene of [`training_trial`] with its target pose redrawn `redraw` times:
+/// `redraw = 0` is that scene itself; otherwise the same id, obstacle layout and fruit
+/// orientation, with the scene seed `splitmix64(scene_seed ^ redraw · φ)` (target-plant
+/// leaves and light) and a fruit position drawn uniformly over [`TARGET_REGION`] from it.
+pub fn redrawn_training_trial(
+    config: usize,
+    index: usize,
+    redraw: usize,
+    greenhouse_seed: u64,
+) -> Result<Trial, SimError> {
+    let mut t = training_trial(config, index, greenhouse_seed)?;
+    if redraw > 0 {
+        let seed = crate::noise::splitmix64(
+            t.spec.scene_seed ^ (redraw as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (lo, hi) = TARGET_REGION;
+        t.spec.scene_seed = seed;
+        t.spec.target.position = std::array::from_fn(|k| rng.random_range(lo[k]..hi[k]));
+    }
+    Ok(t)
 }
 
 /// The trial named `id`.
@@ -269,6 +305,27 @@ mod tests {
             .map(|t| format!("{:?}", t.spec.layout))
             .collect();
         assert_eq!(distinct.len(), 21);
+    }
+
+    #[test]
+    fn a_redrawn_training_scene_keeps_its_obstacles_and_moves_its_target() {
+        let own = training_trial(2, 7, SEED).unwrap();
+        assert_eq!(redrawn_training_trial(2, 7, 0, SEED).unwrap(), own);
+        let (lo, hi) = TARGET_REGION;
+        let mut positions = vec![own.spec.target.position];
+        for r in 1..=TRAIN_MAX_REDRAWS {
+            let t = redrawn_training_trial(2, 7, r, SEED).unwrap();
+            assert_eq!(t, redrawn_training_trial(2, 7, r, SEED).unwrap());
+            assert_eq!((t.id, t.spec.layout), (own.id, own.spec.layout));
+            assert_eq!(t.spec.target.orientation, own.spec.target.orientation);
+            assert_eq!(t.spec.target.variety, Variety::Purple);
+            assert_ne!(t.spec.scene_seed, own.spec.scene_seed);
+            let p = t.spec.target.position;
+            assert!((0..3).all(|k| lo[k] <= p[k] && p[k] < hi[k]), "{p:?}");
+            assert!(!positions.contains(&p), "redraw {r} repeats a position");
+            positions.push(p);
+        }
+        assert!(redrawn_training_trial(3, 0, 1, SEED).is_err());
     }
 
     #[test]

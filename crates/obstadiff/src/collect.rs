@@ -7,6 +7,11 @@
 //! whatever the thread count, and an interrupted collection resumes from the manifest's
 //! committed counts: finished episodes are kept, the rest is recorded again.
 //!
+//! Training scenes: a target pose without a bottleneck pose, or one the demonstrator gives
+//! up on, is redrawn (`obstadiff_sim::redrawn_training_trial`), so the collection holds
+//! `n_configs × poses_per_config` demonstrations (90 on both presets); each manifest scene
+//! records its `target_redraws`.
+//!
 //! Seeds: alignment episode `j` uses `splitmix(seed, j)`, replay entry `k`
 //! `splitmix(seed ^ REPLAY, k)`; the demonstrator derives each retry's seed from it.
 
@@ -22,8 +27,9 @@ use obstadiff_sim::expert::{
     Bottleneck, CAMERA_STANDOFF_M, Demo, DemoParams, ExpertError, alignment_demo, bottleneck,
     interaction_demo, replay_scene_index,
 };
+use obstadiff_sim::trials::TRAIN_MAX_REDRAWS;
 use obstadiff_sim::trials::Trial;
-use obstadiff_sim::{Sawyer, SimConfig, World, training_trial};
+use obstadiff_sim::{Sawyer, SimConfig, World, redrawn_training_trial, training_trial};
 use rayon::prelude::*;
 use serde_json::json;
 
@@ -36,7 +42,12 @@ use crate::config::{CollectConfig, Config};
 enum Job {
     Alignment {
         episode: usize,
+        /// Configuration and pose index of the training scene.
+        scene: (usize, usize),
+        /// The scene with its target pose redrawn `redraws` times: the first that has a
+        /// bottleneck.
         trial: Trial,
+        redraws: usize,
         bottleneck: Bottleneck,
     },
     Interaction {
@@ -59,20 +70,63 @@ fn splitmix(x: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// A recorded demonstration and, for alignment, how many times its training scene's
+/// target pose was redrawn (0 for interaction).
+struct Recorded {
+    demo: Demo,
+    redraws: usize,
+}
+
+/// The first of training scene `(config, index)`'s target poses from redraw `from` on
+/// that has a bottleneck pose, with its redraw count; `None` if none up to
+/// `TRAIN_MAX_REDRAWS` has.
+fn free_scene(
+    (config, index): (usize, usize),
+    from: usize,
+    greenhouse_seed: u64,
+) -> Result<Option<(Trial, usize, Bottleneck)>, obstadiff_sim::SimError> {
+    let arm = Sawyer::new();
+    for redraw in from..=TRAIN_MAX_REDRAWS {
+        let t = redrawn_training_trial(config, index, redraw, greenhouse_seed)?;
+        if let Some(b) = bottleneck(&World::new(t.scene()), &arm) {
+            return Ok(Some((t, redraw, b)));
+        }
+    }
+    Ok(None)
+}
+
 impl Job {
-    fn run(&self, sim: &SimConfig, c: &CollectConfig, p: &DemoParams) -> Result<Demo, ExpertError> {
+    fn run(
+        &self,
+        sim: &SimConfig,
+        c: &CollectConfig,
+        p: &DemoParams,
+    ) -> Result<Recorded, ExpertError> {
         match self {
             Job::Alignment {
                 episode,
+                scene,
                 trial,
+                redraws,
                 bottleneck,
-            } => alignment_demo(
-                sim,
-                trial,
-                bottleneck,
-                splitmix(c.seed ^ splitmix(*episode as u64)),
-                p,
-            ),
+            } => {
+                // A scene whose bottleneck the demonstrator cannot reach (no plan or no
+                // clean execution in `max_attempts`) is not a reachable pose either: its
+                // target pose is redrawn as one without a bottleneck is.
+                let seed = splitmix(c.seed ^ splitmix(*episode as u64));
+                let (mut trial, mut redraws, mut b) = (*trial, *redraws, *bottleneck);
+                loop {
+                    match alignment_demo(sim, &trial, &b, seed, p) {
+                        Err(e @ ExpertError::GaveUp { .. }) => {
+                            match free_scene(*scene, redraws + 1, sim.greenhouse_seed)? {
+                                Some(next) => (trial, redraws, b) = next,
+                                None => return Err(e),
+                            }
+                        }
+                        other => return other.map(|demo| Recorded { demo, redraws }),
+                    }
+                }
+            }
             Job::Interaction { entry, candidates } => {
                 let seed = splitmix(c.seed ^ REPLAY_SEED ^ splitmix(*entry as u64));
                 let mut result = Err(ExpertError::GaveUp {
@@ -85,7 +139,7 @@ impl Job {
                         break;
                     }
                 }
-                result
+                result.map(|demo| Recorded { demo, redraws: 0 })
             }
         }
     }
@@ -127,37 +181,34 @@ struct Plan {
 }
 
 /// Every alignment and interaction job of the collection, in dataset order. A training
-/// scene without a bottleneck pose (see `obstadiff_sim::expert::bottleneck`) has no
-/// demonstration to record and is left out; the replay entries are spread over the scenes
-/// that have one. The bottleneck is a function of the scene, so the plan (and a resumed
-/// collection's check against it) is the same on every run.
+/// scene without a bottleneck pose (see `obstadiff_sim::expert::bottleneck`) has its target
+/// pose redrawn (`obstadiff_sim::redrawn_training_trial`, as the teacher picks reachable
+/// poses) until one has a bottleneck, at most `TRAIN_MAX_REDRAWS` times; a scene still
+/// without one is left out. The replay entries are spread over the scenes that have one.
+/// The bottleneck is a function of the scene, so the plan (and a resumed collection's
+/// check against it) is the same on every run.
 fn plan(cfg: &Config) -> Result<Plan> {
     let c = &cfg.collect;
     let seed = cfg.sim.greenhouse_seed;
-    let mut scenes = Vec::new();
-    for config in 0..c.n_configs {
-        for index in 0..c.poses_per_config {
-            scenes.push(training_trial(config, index, seed)?);
-        }
-    }
-    let arm = Sawyer::new();
-    let found: Vec<(Trial, Option<Bottleneck>)> = scenes
-        .into_par_iter()
-        .map(|t| {
-            let b = bottleneck(&World::new(t.scene()), &arm);
-            (t, b)
-        })
+    let scenes: Vec<(usize, usize)> = (0..c.n_configs)
+        .flat_map(|config| (0..c.poses_per_config).map(move |index| (config, index)))
         .collect();
+    let found = scenes
+        .into_par_iter()
+        .map(|scene| Ok((scene, free_scene(scene, 0, seed)?)))
+        .collect::<Result<Vec<_>>>()?;
     let mut align = Vec::new();
     let mut skipped = Vec::new();
-    for (trial, b) in found {
-        match b {
-            Some(bottleneck) => align.push(Job::Alignment {
+    for (scene, free) in found {
+        match free {
+            Some((trial, redraws, bottleneck)) => align.push(Job::Alignment {
                 episode: align.len(),
+                scene,
                 trial,
+                redraws,
                 bottleneck,
             }),
-            None => skipped.push(trial),
+            None => skipped.push(training_trial(scene.0, scene.1, seed)?),
         }
     }
     // The replay entries start from bottlenecks at the nominal stand-off only. The switch
@@ -223,10 +274,16 @@ pub struct CollectSummary {
     /// Recorded by this run.
     pub new_episodes: u64,
     pub new_replay: u64,
-    /// Training scenes left out for want of a bottleneck pose.
+    /// Training scenes left out for want of a bottleneck pose after
+    /// `TRAIN_MAX_REDRAWS` redraws of their target pose.
     pub skipped_scenes: u64,
+    /// Episodes of the dataset (resumed ones too, from the manifest's `target_redraws`)
+    /// whose training scene had its target pose redrawn, and the redraws in all.
+    pub redrawn_scenes: u64,
+    pub redraws: u64,
     /// Jobs of this run left out because the demonstrator gave up on them (no plan or no
-    /// clean demonstration in `collect.max_attempts` attempts).
+    /// clean demonstration in `collect.max_attempts` attempts; for alignment, on every
+    /// target pose up to the last redraw).
     pub given_up: u64,
 }
 
@@ -277,7 +334,8 @@ pub fn collect(
     if !skipped.is_empty() {
         let ids: Vec<String> = skipped.iter().map(|t| t.id.to_string()).collect();
         bar.println(format!(
-            "{} training scenes have no bottleneck pose and are left out: {}",
+            "{} training scenes have no bottleneck pose after {TRAIN_MAX_REDRAWS} redraws of \
+             their target pose and are left out: {}",
             skipped.len(),
             ids.join(", ")
         ));
@@ -300,11 +358,13 @@ pub fn collect(
         new_episodes: 0,
         new_replay: 0,
         skipped_scenes: skipped.len() as u64,
+        redrawn_scenes: 0,
+        redraws: 0,
         given_up: 0,
     };
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
-    let (tx, rx) = mpsc::channel::<(usize, Result<Demo, ExpertError>)>();
+    let (tx, rx) = mpsc::channel::<(usize, Result<Recorded, ExpertError>)>();
     std::thread::scope(|scope| -> Result<()> {
         let (todo, sim, params, next, stop) = (&todo, &sim, &params, &next, &stop);
         let collect_cfg = &cfg.collect;
@@ -329,7 +389,7 @@ pub fn collect(
         });
         // Append in order as results arrive; a job the demonstrator gave up on is left out
         // (and listed), any other error stops the collection.
-        let mut pending: BTreeMap<usize, Option<Demo>> = BTreeMap::new();
+        let mut pending: BTreeMap<usize, Option<Recorded>> = BTreeMap::new();
         let mut written = 0usize;
         let result = (|| -> Result<()> {
             for (j, demo) in rx.iter() {
@@ -380,13 +440,22 @@ pub fn collect(
     if (summary.new_episodes + summary.new_replay + summary.given_up) as usize != todo.len() {
         bail!("collection stopped before all episodes were recorded");
     }
+    for scene in &writer.manifest().scenes {
+        let r = scene["target_redraws"].as_u64().unwrap_or(0);
+        summary.redrawn_scenes += u64::from(r > 0);
+        summary.redraws += r;
+    }
     Ok(summary)
 }
 
-fn append(writer: &mut DatasetWriter, job: &Job, demo: Demo) -> Result<()> {
-    let scene = json!(demo.info);
+fn append(writer: &mut DatasetWriter, job: &Job, recorded: Recorded) -> Result<()> {
+    let Recorded { demo, redraws } = recorded;
+    let mut scene = json!(demo.info);
     match (job, demo.g0) {
-        (Job::Alignment { .. }, _) => writer.append_episode(&demo.frames, scene, demo.planner)?,
+        (Job::Alignment { .. }, _) => {
+            scene["target_redraws"] = json!(redraws);
+            writer.append_episode(&demo.frames, scene, demo.planner)?
+        }
         (Job::Interaction { .. }, Some(g0)) => {
             writer.append_replay(&demo.frames, g0, scene, demo.planner)?
         }
@@ -432,7 +501,9 @@ mod tests {
         // A rerun continues where it stopped.
         let second = collect(&cfg, &out, false, None).unwrap();
         assert_eq!((second.resumed_episodes, second.resumed_replay), (3, 0));
-        let n = 4 - second.skipped_scenes;
+        // Every scene has a demonstration (a target pose without a bottleneck is redrawn).
+        assert_eq!(second.skipped_scenes, 0);
+        let n = 4;
         assert_eq!((second.new_episodes, second.new_replay), (n - 3, 2));
         let ds = Dataset::open(&out).unwrap();
         assert_eq!((ds.n_episodes() as u64, ds.n_replay_entries()), (n, 2));
@@ -445,6 +516,12 @@ mod tests {
         // ends at its bottleneck.
         let sim = sim_config(&cfg);
         let m = ds.manifest();
+        let redraws: u64 = m
+            .scenes
+            .iter()
+            .map(|s| s["target_redraws"].as_u64().unwrap())
+            .sum();
+        assert_eq!(redraws, second.redraws);
         for ep in 0..ds.n_episodes() {
             let f = ds.read_episodes(ep..ep + 1).unwrap();
             let spec: SceneSpec = serde_json::from_value(m.scenes[ep]["spec"].clone()).unwrap();

@@ -30,12 +30,15 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     let s = collect(&cfg, &args.out, !args.quiet, None)?;
     println!(
         "{}: {} alignment demonstrations ({} new), {} replay trajectories ({} new); \
-         {} training scenes without a bottleneck pose left out, {} demonstrations given up",
+         {} training scenes with their target pose redrawn ({} redraws), {} without a \
+         bottleneck pose left out, {} demonstrations given up",
         args.out.display(),
         s.resumed_episodes + s.new_episodes,
         s.new_episodes,
         s.resumed_replay + s.new_replay,
         s.new_replay,
+        s.redrawn_scenes,
+        s.redraws,
         s.skipped_scenes,
         s.given_up
     );
