@@ -27,8 +27,9 @@
 //!    obstacles;
 //! 4. the interaction from it is free ([`approach_is_free`]): the tip moves straight to
 //!    the fruit ([`interaction_aim`]) without any robot part striking a stem or a rigid
-//!    structure or pushing deep into foliage, so the interaction demonstrations and the
-//!    replayed entries are free by construction;
+//!    structure or pushing deep into foliage. This holds for the bottleneck's own joints
+//!    (a straight path from home); the demonstrator and the expert at test time check it
+//!    again for the joints the arm arrives with (see [`super::demo`]);
 //! 5. the view rendered at [`VISIBILITY_CHECK_SIZE`] gives the fruit a valid target state
 //!    (no stereo shadow of a near leaf over it).
 //!

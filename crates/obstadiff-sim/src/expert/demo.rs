@@ -13,6 +13,11 @@
 //!   centre at constant orientation until the environment reports `TargetTouched`. Its
 //!   `g0` is the core target state of its first frame with the ground-truth target box.
 //!
+//! - Both, and the expert's commands at test time ([`expert_commands`]), keep an
+//!   execution only if the arm arrives with joints from which the interaction approach is
+//!   free (the seven-joint arm reaches one tool pose with other elbows on other paths; see
+//!   `arrived_with_free_approach`).
+//!
 //! Row `t` holds the observation before step `t` and the pose commanded at step `t`.
 //! Every demonstration is accepted only if its execution reported no obstacle contact, no
 //! violation and no unreachable command (an interaction may brush foliage on its way to the
@@ -27,7 +32,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::ExpertError;
-use super::bottleneck::{Bottleneck, INTERACTION_PRESS_M, interaction_aim};
+use super::bottleneck::{Bottleneck, INTERACTION_PRESS_M, approach_is_free, interaction_aim};
 use super::planner::{Checker, PlannedPath, PlannerParams, plan, pose_distance};
 use crate::arm::{DOF, IkParams};
 use crate::config::SimConfig;
@@ -201,6 +206,24 @@ fn step(
         return Ok(None);
     }
     Ok(Some((r.observation, touched)))
+}
+
+/// Whether the arm at the joints the environment reached has a free interaction approach
+/// ([`approach_is_free`]). The arm has seven joints, so one tool pose is reached with
+/// different elbow and wrist positions depending on the path taken to it; the bottleneck
+/// search checked the approach for the joints of a straight path from home only. An
+/// execution that arrives with joints from which the approach is not free (links striking
+/// stems or pushing deep into foliage on the way to the fruit) is rejected and planned
+/// again from a new seed. Measured on the quick preset's expert evaluation before this
+/// check: in 18 of the 29 trials whose replay touched an obstacle the arm reached the switch
+/// with joints up to 3 rad from the bottleneck's and the approach from there was not free;
+/// from the bottleneck's own joints it was free in all 29. The joints of the planned path
+/// itself are no guide: the environment tracks the 10 Hz commands with its own IK seeds and
+/// ends on other joints.
+fn arrived_with_free_approach(env: &GreenhouseEnv) -> Result<bool, ExpertError> {
+    let q = env.joints().ok_or(crate::SimError::NoEpisode)?;
+    let world = env.world().ok_or(crate::SimError::NoEpisode)?;
+    Ok(approach_is_free(world, env.arm(), &q))
 }
 
 fn attempt_seed(seed: u64, attempt: usize) -> u64 {
@@ -386,6 +409,9 @@ fn drive(
             _ => return Ok(Err(Reject::Execution)),
         }
     }
+    if !arrived_with_free_approach(env)? {
+        return Ok(Err(Reject::Execution));
+    }
     Ok(Ok(obs))
 }
 
@@ -400,9 +426,13 @@ fn counts(failures: u64, attempts: usize) -> PlannerCounts {
 /// The expert's commands at test time (the reference row `--controller expert`): the
 /// demonstrator's planner from home to `b` in `trial`'s scene, time-parameterised at the
 /// control rate as a demonstration is but without the hand tremor; the last command is `b`'s
-/// pose. Unlike a demonstration it is not executed before it is returned (the evaluation
-/// executes it); a planner failure is retried with a new seed, at most
-/// [`DemoParams::max_attempts`] times.
+/// pose. The commands are tried out in a private environment first (the evaluation executes
+/// them again): a plan is kept only if its execution arrives at `b` with joints from which
+/// the interaction approach is free (`arrived_with_free_approach`). A planner failure or
+/// a rejected execution is retried with a new seed, at most
+/// [`EXPERT_ATTEMPTS_PER_MAX_ATTEMPT`] × [`DemoParams::max_attempts`] times: on the six
+/// hardest trials of the quick preset only 0–30 % of the attempts arrive on joints with a
+/// free approach (measured over 20 seeds each).
 pub fn expert_commands(
     sim: &SimConfig,
     trial: &Trial,
@@ -414,11 +444,17 @@ pub fn expert_commands(
         tremor_m: 0.0,
         ..p.clone()
     };
-    let mut env = GreenhouseEnv::new(sim.clone())?;
+    // Images are not needed: the commands are tried out at the smallest size.
+    let mut env = GreenhouseEnv::new(SimConfig {
+        image_width: 32,
+        image_height: 24,
+        ..sim.clone()
+    })?;
     env.reset(trial)?;
     let q0 = env.arm().home();
     let start = env.arm().tip_pose(&q0);
-    for attempt in 0..p.max_attempts {
+    let attempts = EXPERT_ATTEMPTS_PER_MAX_ATTEMPT * p.max_attempts;
+    for attempt in 0..attempts {
         let mut rng = ChaCha8Rng::seed_from_u64(attempt_seed(seed, attempt));
         let path = {
             let world = env.world().ok_or(crate::SimError::NoEpisode)?;
@@ -433,13 +469,49 @@ pub fn expert_commands(
         if let Some(path) = path {
             let mut commands = time_parameterise(&path, &env, &p, &mut rng);
             commands.push(b.pose);
-            return Ok(commands);
+            if arrives_with_free_approach(&mut env, trial, &commands, b, &p)? {
+                return Ok(commands);
+            }
         }
     }
     Err(ExpertError::GaveUp {
         trial: trial.id.to_string(),
-        attempts: p.max_attempts,
+        attempts,
     })
+}
+
+/// How many more attempts the expert at test time gets than a demonstration (see
+/// [`expert_commands`]): a demonstration the demonstrator gives up on has its training
+/// scene's target pose redrawn, a benchmark trial cannot be.
+pub const EXPERT_ATTEMPTS_PER_MAX_ATTEMPT: usize = 4;
+
+/// Executes `commands` from home in `env`, then holds `b` until the tool settles (at most
+/// [`DemoParams::settle_steps`]); whether the arm got there without a violation and with
+/// joints from which the interaction approach is free ([`arrived_with_free_approach`]).
+fn arrives_with_free_approach(
+    env: &mut GreenhouseEnv,
+    trial: &Trial,
+    commands: &[Pose],
+    b: &Bottleneck,
+    p: &DemoParams,
+) -> Result<bool, ExpertError> {
+    env.reset(trial)?;
+    for cmd in commands {
+        if env.step(cmd)?.done {
+            return Ok(false);
+        }
+    }
+    for _ in 0..p.settle_steps {
+        let r = env.step(&b.pose)?;
+        let at = r.observation.ee_pose;
+        if r.done
+            || (at.distance(&b.pose) <= p.goal_tolerance_m
+                && at.angle_to(&b.pose) <= p.goal_tolerance_rad)
+        {
+            break;
+        }
+    }
+    arrived_with_free_approach(env)
 }
 
 /// An alignment demonstration home → `b` (the [`super::bottleneck()`] of `trial`'s
@@ -732,6 +804,29 @@ mod tests {
             let again = alignment_demo(&sim, trial, b, 11 + i as u64, &p).unwrap();
             assert_eq!(again.frames.action, f.action);
         }
+    }
+
+    /// On tpg:0 most plans (17 of 20 seeds) bring the arm to the bottleneck with an elbow
+    /// from which the approach to the fruit strikes a stem (with seed 2 the first plan does,
+    /// and this test fails without the check); the expert's commands arrive with joints from
+    /// which it is free.
+    #[test]
+    fn expert_commands_arrive_with_a_free_approach() {
+        let sim = tiny();
+        let p = DemoParams::default();
+        let t = crate::trials::trial("tpg:0".parse().unwrap(), sim.greenhouse_seed).unwrap();
+        let arm = crate::arm::Sawyer::new();
+        let world = crate::world::World::new(t.scene());
+        let b = super::super::bottleneck(&world, &arm).unwrap();
+        let commands = expert_commands(&sim, &t, &b, 2, &p).unwrap();
+        assert!(commands.last().unwrap().distance(&b.pose) < 1e-12);
+        let mut env = GreenhouseEnv::new(sim.clone()).unwrap();
+        env.reset(&t).unwrap();
+        for c in commands.iter().chain(std::iter::repeat_n(&b.pose, 10)) {
+            let r = env.step(c).unwrap();
+            assert!(r.events.is_empty(), "{:?}", r.events);
+        }
+        assert!(approach_is_free(&world, &arm, &env.joints().unwrap()));
     }
 
     #[test]
