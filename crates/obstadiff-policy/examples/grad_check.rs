@@ -65,6 +65,7 @@ fn batch(config: &PolicyConfig, b: usize) -> Batch {
             .map(|i| 0.5 + 0.5 * wave(i, 0.731))
             .collect(),
         poses: (0..b * 2 * 7).map(|i| wave(i, 1.37)).collect(),
+        actions: (0..n).map(|i| wave(i, 0.251)).collect(),
         noisy_actions: (0..n).map(|i| wave(i, 0.377)).collect(),
         noise: (0..n).map(|i| wave(i, 0.113) * 1.3).collect(),
         timesteps: (0..b).map(|i| (i * 37) % 100).collect(),

@@ -1,8 +1,11 @@
 //! Probe of the two-demonstration overfit (tests/training.rs): trains on the test's two
 //! synthetic demonstrations (already in normalised units) with its own loop — no EMA, no
 //! normaliser, no checkpoints — and reports the ε-MSE per diffusion step k over every
-//! training window (fixed noise), the x0 error along one DDIM-10 trajectory, and the DDIM
-//! samples' largest position error (10 and 100 steps, 4 seeds).
+//! training window (fixed noise; the x0-MSE with `PRED=sample`), and the DDIM samples'
+//! largest position error (10 and 100 steps, 4 seeds).
+//!
+//! With `PRED=sample` the U-Net predicts the clean actions instead of the noise
+//! (`policy.prediction_type = "sample"`).
 //!
 //! With `UNET_ONLY=1` the encoder is bypassed: the U-Net is conditioned on the two
 //! normalised poses and a one-hot episode code, an ideal condition. At k = 99 the exact
@@ -21,7 +24,7 @@ use obstadiff_core::sampler::{SequenceSampler, SequenceSpec};
 use obstadiff_policy::model::{Batch, DiffusionModel};
 use obstadiff_policy::normalizer::{MinMax, Normalizer};
 use obstadiff_policy::resnet::Crop;
-use obstadiff_policy::scheduler::NoiseSchedule;
+use obstadiff_policy::scheduler::{NoiseSchedule, PredictionType};
 use obstadiff_policy::train::cosine_lr;
 use obstadiff_policy::{DiffusionPolicy, PolicyConfig};
 use rand::seq::SliceRandom;
@@ -84,6 +87,7 @@ impl Data {
             size: samples.len(),
             tobs: Vec::new(),
             poses: Vec::new(),
+            actions: Vec::new(),
             noisy_actions: Vec::new(),
             noise: Vec::new(),
             timesteps: ks.to_vec(),
@@ -95,6 +99,7 @@ impl Data {
                 b.poses.extend(demo_action(ep, i.saturating_sub(1)));
             }
             let mut a: Vec<f32> = idx.iter().flat_map(|&i| demo_action(ep, i)).collect();
+            b.actions.extend_from_slice(&a);
             sch.add_noise(&mut a, &noise[j], ks[j]);
             b.noisy_actions.extend(a);
             b.noise.extend(noise[j].iter().copied());
@@ -125,6 +130,7 @@ fn main() {
         down_dims: dims,
         step_embed_dim: 32,
         num_inference_steps: 10,
+        prediction_type: prediction(),
         ..PolicyConfig::default()
     };
     let spec = SequenceSpec::diffusion_policy(16, 2, 8);
@@ -185,7 +191,7 @@ fn main() {
     for k in [0, 10, 30, 50, 70, 80, 90, 95, 99] {
         let b = data.batch(&all, &noise, &vec![k; n], &sch);
         let l = scalar(eval.loss(&b, &config, &plain, Crop::Center).unwrap());
-        println!("k {k:3}: eps mse {l:.5}");
+        println!("k {k:3}: mse {l:.5}");
     }
     // DDIM samples of each episode's first window against the demonstration.
     let identity = MinMax {
@@ -198,69 +204,6 @@ fn main() {
         action: identity.clone(),
         ee_pose: identity,
     };
-    // Manual DDIM through the training forward: x0 error per step.
-    {
-        use burn::tensor::{Tensor, TensorData};
-        use obstadiff_policy::scheduler::{Scheduler, SchedulerKind};
-        let sched = Scheduler::new(sch.clone(), SchedulerKind::Ddim, 10).unwrap();
-        for ep in 0..2 {
-            let mut tobs = demo_tob(ep);
-            tobs.extend(demo_tob(ep));
-            let mut poses = demo_action(ep, 0).to_vec();
-            poses.extend(demo_action(ep, 0));
-            let images = Tensor::<4>::from_data(TensorData::new(tobs, [2, 4, H, W]), &plain);
-            let p = Tensor::<2>::from_data(TensorData::new(poses, [2, 7]), &plain);
-            let cond = eval
-                .encoder
-                .global_cond(images, p, 1, Crop::Center)
-                .unwrap();
-            let truth: Vec<f32> = (0..16usize)
-                .flat_map(|k| demo_action(ep, k.saturating_sub(1)))
-                .collect();
-            let mut x: Vec<f32> = (0..112).map(|_| erng.sample(StandardNormal)).collect();
-            for (i, &t) in sched.timesteps.iter().enumerate() {
-                let xt = Tensor::<3>::from_data(TensorData::new(x.clone(), [1, 16, 7]), &plain);
-                let eps: Vec<f32> = eval
-                    .unet
-                    .forward(xt, &[t], cond.clone())
-                    .into_data()
-                    .try_to_vec()
-                    .unwrap();
-                let a = sch.alphas_cumprod[t];
-                let x0: Vec<f32> = x
-                    .iter()
-                    .zip(&eps)
-                    .map(|(&x, &e)| ((x as f64 - (1.0 - a).sqrt() * e as f64) / a.sqrt()) as f32)
-                    .collect();
-                // The ε that would be exact here.
-                let exact: Vec<f32> = x
-                    .iter()
-                    .zip(&truth)
-                    .map(|(&x, &x0)| ((x as f64 - a.sqrt() * x0 as f64) / (1.0 - a).sqrt()) as f32)
-                    .collect();
-                let rms = |u: &[f32], v: &[f32]| {
-                    (u.iter().zip(v).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / u.len() as f32)
-                        .sqrt()
-                };
-                println!(
-                    "ep {ep} t {t:2}: eps rmse vs exact {:.4}, x0 rmse {:.4}",
-                    rms(&eps, &exact),
-                    rms(&x0, &truth)
-                );
-                sched.step(&eps, i, &mut x, &mut erng);
-            }
-            let show = |v: &[f32], d: usize| {
-                v.chunks(7)
-                    .map(|r| format!("{:+.2}", r[d]))
-                    .collect::<Vec<_>>()
-                    .join(" ")
-            };
-            for d in 0..3 {
-                println!("  dim {d} sample: {}", show(&x, d));
-                println!("  dim {d} truth : {}", show(&truth, d));
-            }
-        }
-    }
     let mut policy = DiffusionPolicy::new(eval, config.clone(), normalizer, plain).unwrap();
     for steps in [10, 100] {
         policy.set_inference_steps(steps).unwrap();
@@ -340,7 +283,7 @@ fn unet_only(
         let ks: Vec<usize> = (0..bs).map(|_| rng.random_range(0..100)).collect();
         let b = data.batch(&samples, &noise, &ks, sch);
         let x = Tensor::<3>::from_data(TensorData::new(b.noisy_actions.clone(), [bs, 16, 7]), &ad);
-        let e = Tensor::<3>::from_data(TensorData::new(b.noise.clone(), [bs, 16, 7]), &ad);
+        let e = Tensor::<3>::from_data(TensorData::new(target(&b), [bs, 16, 7]), &ad);
         let loss = (net.forward(x, &b.timesteps, cond_of(&b, &ad)) - e)
             .square()
             .mean();
@@ -368,13 +311,13 @@ fn unet_only(
         let b = data.batch(&all, &noise, &vec![k; n], sch);
         let x =
             Tensor::<3>::from_data(TensorData::new(b.noisy_actions.clone(), [n, 16, 7]), &plain);
-        let e = Tensor::<3>::from_data(TensorData::new(b.noise.clone(), [n, 16, 7]), &plain);
+        let e = Tensor::<3>::from_data(TensorData::new(target(&b), [n, 16, 7]), &plain);
         let l = scalar(
             (net.forward(x, &b.timesteps, cond_of(&b, &plain)) - e)
                 .square()
                 .mean(),
         );
-        println!("k {k:3}: eps mse {l:.5}");
+        println!("k {k:3}: mse {l:.5}");
     }
     ddim_report(sch, |x: &[f32], t: usize, ep: usize| {
         let xt = Tensor::<3>::from_data(TensorData::new(x.to_vec(), [1, 16, 7]), &plain);
@@ -389,12 +332,33 @@ fn unet_only(
     });
 }
 
+/// `PRED=sample`: the U-Net predicts the clean actions (`policy.prediction_type`).
+fn sample_pred() -> bool {
+    std::env::var("PRED").is_ok_and(|p| p == "sample")
+}
+
+fn prediction() -> PredictionType {
+    if sample_pred() {
+        PredictionType::Sample
+    } else {
+        PredictionType::Epsilon
+    }
+}
+
+/// The training target: the noise, or with `PRED=sample` the clean actions.
+fn target(b: &Batch) -> Vec<f32> {
+    if sample_pred() {
+        b.actions.clone()
+    } else {
+        b.noise.clone()
+    }
+}
 /// DDIM (10 and 100 steps, 4 seeds) from each episode's first-window conditioning: the
 /// largest position error against the demonstration.
 fn ddim_report(sch: &NoiseSchedule, eps: impl Fn(&[f32], usize, usize) -> Vec<f32>) {
     use obstadiff_policy::scheduler::{Scheduler, SchedulerKind};
     for n in [10, 100] {
-        let sched = Scheduler::new(sch.clone(), SchedulerKind::Ddim, n).unwrap();
+        let sched = Scheduler::new(sch.clone(), SchedulerKind::Ddim, prediction(), n).unwrap();
         for ep in 0..2 {
             let truth: Vec<f32> = (0..16usize)
                 .flat_map(|k| demo_action(ep, k.saturating_sub(1)))

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::resnet::{DpResnetEncoder, ImageInput, ResnetConfig};
+use crate::scheduler::PredictionType;
 use crate::{Error, Result};
 
 /// Dimension of an action and of the end-effector pose: `[x, y, z, qx, qy, qz, qw]`.
@@ -53,6 +54,9 @@ pub struct PolicyConfig {
     pub num_train_timesteps: usize,
     /// DDIM steps per re-plan (paper 100).
     pub num_inference_steps: usize,
+    /// What the U-Net predicts: `epsilon` (the paper, Diffusion Policy) or `sample` (the
+    /// clean actions; see [`PredictionType`] for why a short run needs it).
+    pub prediction_type: PredictionType,
     /// Seed of the weight initialisation and of the sampling noise.
     pub seed: u64,
 }
@@ -76,6 +80,7 @@ impl Default for PolicyConfig {
             step_embed_dim: 128,
             num_train_timesteps: 100,
             num_inference_steps: 100,
+            prediction_type: PredictionType::Epsilon,
             seed: 0,
         }
     }

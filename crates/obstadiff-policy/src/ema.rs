@@ -161,6 +161,7 @@ mod tests {
             size: 1,
             tobs: vec![0.5; 2 * 4 * 8 * 8],
             poses: vec![0.1; 14],
+            actions: (0..16 * 7).map(|i| (i as f32 * 0.23).sin()).collect(),
             noisy_actions: (0..16 * 7).map(|i| (i as f32 * 0.37).sin()).collect(),
             noise: (0..16 * 7).map(|i| (i as f32 * 0.11).cos()).collect(),
             timesteps: vec![5],

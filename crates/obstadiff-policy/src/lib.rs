@@ -15,8 +15,10 @@
 //!   `policy.seed`; it runs channel-last with each convolution as one GEMM (same sums);
 //! - data: the training set stores images as `u8` (`round(255·v)`: TOB masks exact, depth
 //!   to 1/255) and decodes them per batch ([`data`]);
-//! - schedulers: diffusers' `squaredcos_cap_v2`, K = 100, ε-prediction, clip to `[−1, 1]`,
-//!   DDIM η = 0, `set_alpha_to_one`, leading timesteps; DDPM "fixed_small";
+//! - schedulers: diffusers' `squaredcos_cap_v2`, K = 100, ε-prediction (the quick preset
+//!   predicts the clean actions instead, diffusers' `prediction_type = "sample"`: see
+//!   [`scheduler::PredictionType`]), clip to `[−1, 1]`, DDIM η = 0, `set_alpha_to_one`,
+//!   leading timesteps; DDPM "fixed_small";
 //! - training: AdamW (1e-4, betas 0.95/0.999, eps 1e-8, wd 1e-6), cosine lr with 500
 //!   warm-up steps, EMA power 0.75 / inv_gamma 1 / max 0.9999, validation on the 10 %
 //!   held-out episodes (seed 42) with the EMA weights;

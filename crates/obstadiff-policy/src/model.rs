@@ -8,6 +8,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use crate::config::{EncoderKind, POSE_DIM, PolicyConfig};
 use crate::encoder::{EncoderConfig, StructuredObsEncoder};
 use crate::resnet::{Crop, DpResnetEncoder, ObsEncoder};
+use crate::scheduler::PredictionType;
 use crate::unet::{ConditionalUnet1d, UnetConfig};
 use crate::{Error, Result};
 
@@ -19,7 +20,9 @@ pub struct Batch {
     pub tobs: Vec<f32>,
     /// `size · T_o` rows of 7.
     pub poses: Vec<f32>,
-    /// Noisy actions `size × horizon × 7`.
+    /// Clean (normalised) actions `size × horizon × 7`.
+    pub actions: Vec<f32>,
+    /// The same actions noised at `timesteps`.
     pub noisy_actions: Vec<f32>,
     /// The noise that was added, same shape.
     pub noise: Vec<f32>,
@@ -57,7 +60,8 @@ impl DiffusionModel {
         Ok(Self { encoder, unet })
     }
 
-    /// Mean squared error between the true and the predicted noise.
+    /// Mean squared error of the U-Net's prediction: of the noise, or with
+    /// `prediction_type = "sample"` of the clean actions.
     pub fn loss(
         &self,
         batch: &Batch,
@@ -72,7 +76,13 @@ impl DiffusionModel {
             config.obs_height,
             config.obs_width,
         );
-        if batch.tobs.len() != b * t_o * c * h * w || batch.poses.len() != b * t_o * POSE_DIM {
+        let n_actions = b * config.horizon * POSE_DIM;
+        if batch.tobs.len() != b * t_o * c * h * w
+            || batch.poses.len() != b * t_o * POSE_DIM
+            || [&batch.actions, &batch.noisy_actions, &batch.noise]
+                .iter()
+                .any(|a| a.len() != n_actions)
+        {
             return Err(Error::Data(format!(
                 "batch of {b} holds {} image and {} pose values, expected {} frames of {c}×{h}×{w}",
                 batch.tobs.len(),
@@ -91,10 +101,14 @@ impl DiffusionModel {
         let shape = [b, config.horizon, POSE_DIM];
         let noisy =
             Tensor::<3>::from_data(TensorData::new(batch.noisy_actions.clone(), shape), device);
-        let noise = Tensor::<3>::from_data(TensorData::new(batch.noise.clone(), shape), device);
+        let target = match config.prediction_type {
+            PredictionType::Epsilon => &batch.noise,
+            PredictionType::Sample => &batch.actions,
+        };
+        let target = Tensor::<3>::from_data(TensorData::new(target.clone(), shape), device);
         let cond = self.encoder.global_cond(images, poses, b, crop)?;
         let pred = self.unet.forward(noisy, &batch.timesteps, cond);
-        Ok((pred - noise).square().mean())
+        Ok((pred - target).square().mean())
     }
 }
 

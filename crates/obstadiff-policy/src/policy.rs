@@ -63,7 +63,12 @@ impl DiffusionPolicy {
     fn from_trained(net: Trained<PolicyConfig>) -> Result<Self> {
         let config = &net.config;
         let schedule = NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?;
-        let scheduler = Scheduler::new(schedule, SchedulerKind::Ddim, config.num_inference_steps)?;
+        let scheduler = Scheduler::new(
+            schedule,
+            SchedulerKind::Ddim,
+            config.prediction_type,
+            config.num_inference_steps,
+        )?;
         let step_film = net.model.unet.step_film(&scheduler.timesteps, &net.device);
         let rng = ChaCha8Rng::seed_from_u64(config.seed);
         Ok(Self {
@@ -84,8 +89,12 @@ impl DiffusionPolicy {
 
     /// Changes the number of DDIM steps per re-plan (recomputes the step FiLM cache).
     pub fn set_inference_steps(&mut self, steps: usize) -> Result<()> {
-        let scheduler =
-            Scheduler::new(self.scheduler.schedule.clone(), SchedulerKind::Ddim, steps)?;
+        let scheduler = Scheduler::new(
+            self.scheduler.schedule.clone(),
+            SchedulerKind::Ddim,
+            self.scheduler.prediction,
+            steps,
+        )?;
         self.step_film = self
             .net
             .model
@@ -136,7 +145,7 @@ impl DiffusionPolicy {
     pub fn denoise_step(&mut self, cond: &Conditioning, x: &mut [f32], index: usize) -> Result<()> {
         let shape = [cond.batch, self.net.config.horizon, POSE_DIM];
         let sample = Tensor::<3>::from_data(TensorData::new(x.to_vec(), shape), &self.net.device);
-        let eps: Vec<f32> = self
+        let output: Vec<f32> = self
             .net
             .model
             .unet
@@ -144,7 +153,7 @@ impl DiffusionPolicy {
             .into_data()
             .try_to_vec::<f32>()
             .map_err(|e| Error::Data(format!("reading the U-Net output: {e:?}")))?;
-        self.scheduler.step(&eps, index, x, &mut self.rng);
+        self.scheduler.step(&output, index, x, &mut self.rng);
         Ok(())
     }
 
@@ -179,7 +188,9 @@ impl DiffusionPolicy {
                         Error::Data(m) => Error::Data(format!("history {i}: {m}")),
                         e => e,
                     })?;
-                poses.extend_from_slice(&f.ee_pose.to_vec7_f32());
+                // In the sign of the training set (`qw ≥ 0`): the other sign of the same rotation
+                // would be an input the network never saw.
+                poses.extend_from_slice(&f.ee_pose.canonical().to_vec7_f32());
             }
         }
         Ok((tobs, poses))

@@ -1,12 +1,14 @@
 //! DDPM and DDIM noise schedulers with diffusers' settings as used by Diffusion Policy:
-//! "squaredcos_cap_v2" betas, ε-prediction, predicted `x0` clipped to `[−1, 1]`; DDPM with
-//! "fixed_small" variance, DDIM with η = 0, `set_alpha_to_one` (the last step's `ᾱ_prev`
-//! is 1) and "leading" timesteps `arange(N)·(K / N)` reversed, `K / N` by integer division.
+//! "squaredcos_cap_v2" betas, ε-prediction (or, diffusers' `prediction_type = "sample"`,
+//! the clean sequence), predicted `x0` clipped to `[−1, 1]`; DDPM with "fixed_small"
+//! variance, DDIM with η = 0, `set_alpha_to_one` (the last step's `ᾱ_prev` is 1) and
+//! "leading" timesteps `arange(N)·(K / N)` reversed, `K / N` by integer division.
 //!
 //! Pure Rust on `f32` slices: one sample per call, `x` is a flattened `[T, A]` sequence.
 
 use rand::RngExt;
 use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
@@ -15,6 +17,25 @@ fn alpha_bar(t: f64) -> f64 {
     ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2)
         .cos()
         .powi(2)
+}
+
+/// What the network predicts (diffusers' `prediction_type`).
+///
+/// Both train to the same optimum (the posterior mean of `x0` given `x_k` and the
+/// observations); they weight the diffusion steps differently. The ε-MSE weighs an error `δ`
+/// in the implied `x0` by `ᾱ_k / (1 − ᾱ_k)`: about 0.02 at k = 90, 10⁴ at k = 0. The steps
+/// at high noise, the only ones where the observation decides which way the trajectory
+/// goes (lower down, `x_k` itself already shows it), thus count for almost nothing, and a
+/// short run learns to denoise without looking at the observation. Predicting the clean
+/// sequence weighs every step alike.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PredictionType {
+    /// The added noise ε (Diffusion Policy's and the paper's choice).
+    #[default]
+    Epsilon,
+    /// The clean action sequence `x0`.
+    Sample,
 }
 
 /// The training noise schedule of `K` steps.
@@ -75,14 +96,30 @@ impl NoiseSchedule {
         }
     }
 
-    /// Predicted `x0` from `x_t` and ε, clipped to `[−1, 1]`.
-    fn predict_x0(&self, x: &[f32], eps: &[f32], t: usize) -> Vec<f32> {
+    /// The predicted `x0` (clipped to `[−1, 1]`) and ε from `x_t` and the network's output,
+    /// as diffusers: ε of a sample prediction comes from the unclipped `x0`.
+    fn predict(
+        &self,
+        x: &[f32],
+        output: &[f32],
+        t: usize,
+        prediction: PredictionType,
+    ) -> (Vec<f32>, Vec<f32>) {
         let a = self.alphas_cumprod[t];
         let (sa, sb) = (a.sqrt(), (1.0 - a).sqrt());
-        x.iter()
-            .zip(eps)
-            .map(|(&x, &e)| (((x as f64 - sb * e as f64) / sa) as f32).clamp(-1.0, 1.0))
-            .collect()
+        let (x0, eps): (Vec<f32>, Vec<f32>) = match prediction {
+            PredictionType::Epsilon => x
+                .iter()
+                .zip(output)
+                .map(|(&x, &e)| (((x as f64 - sb * e as f64) / sa) as f32, e))
+                .unzip(),
+            PredictionType::Sample => x
+                .iter()
+                .zip(output)
+                .map(|(&x, &x0)| (x0, ((x as f64 - sa * x0 as f64) / sb) as f32))
+                .unzip(),
+        };
+        (x0.into_iter().map(|v| v.clamp(-1.0, 1.0)).collect(), eps)
     }
 
     /// "Leading" inference timesteps, descending: `(N − 1 − i)·(K / N)`.
@@ -110,6 +147,7 @@ pub enum SchedulerKind {
 pub struct Scheduler {
     pub schedule: NoiseSchedule,
     pub kind: SchedulerKind,
+    pub prediction: PredictionType,
     /// Descending timesteps of one re-plan.
     pub timesteps: Vec<usize>,
 }
@@ -118,21 +156,24 @@ impl Scheduler {
     pub fn new(
         schedule: NoiseSchedule,
         kind: SchedulerKind,
+        prediction: PredictionType,
         inference_steps: usize,
     ) -> Result<Self> {
         let timesteps = schedule.timesteps(inference_steps)?;
         Ok(Self {
             schedule,
             kind,
+            prediction,
             timesteps,
         })
     }
 
-    /// One reverse step at `timesteps[index]`: `x` (`x_t`) becomes `x_{t − K/N}`. DDPM draws
-    /// its noise from `rng`; DDIM (η = 0) is deterministic.
+    /// One reverse step at `timesteps[index]` given the network's `output` (ε or `x0`, as
+    /// `prediction`): `x` (`x_t`) becomes `x_{t − K/N}`. DDPM draws its noise from `rng`;
+    /// DDIM (η = 0) is deterministic.
     pub fn step<R: rand::Rng + ?Sized>(
         &self,
-        eps: &[f32],
+        output: &[f32],
         index: usize,
         x: &mut [f32],
         rng: &mut R,
@@ -142,11 +183,11 @@ impl Scheduler {
         let prev = t as isize - (k / self.timesteps.len()) as isize;
         let a_t = self.schedule.alpha_prod(t as isize);
         let a_prev = self.schedule.alpha_prod(prev);
-        let x0 = self.schedule.predict_x0(x, eps, t);
+        let (x0, eps) = self.schedule.predict(x, output, t, self.prediction);
         match self.kind {
             SchedulerKind::Ddim => {
                 let (sp, dir) = (a_prev.sqrt(), (1.0 - a_prev).sqrt());
-                for ((x, &x0), &e) in x.iter_mut().zip(&x0).zip(eps) {
+                for ((x, &x0), &e) in x.iter_mut().zip(&x0).zip(&eps) {
                     *x = (sp * x0 as f64 + dir * e as f64) as f32;
                 }
             }
@@ -211,7 +252,8 @@ mod tests {
         let x0: Vec<f32> = (0..112).map(|i| ((i as f32) * 0.37).sin() * 0.9).collect();
         let noise: Vec<f32> = (0..112).map(|_| rng.sample(StandardNormal)).collect();
         for n in [1usize, 10, 100] {
-            let sched = Scheduler::new(s.clone(), SchedulerKind::Ddim, n).unwrap();
+            let sched =
+                Scheduler::new(s.clone(), SchedulerKind::Ddim, PredictionType::Epsilon, n).unwrap();
             // Noise at the last step (t = 0 for N = 100 is the final step → x0 exactly).
             let idx = n - 1;
             let t = sched.timesteps[idx];
@@ -226,7 +268,8 @@ mod tests {
             assert!(err < 1e-4, "N = {n}: err {err}");
         }
         // A middle step with the true ε lands on the forward marginal of the previous step.
-        let sched = Scheduler::new(s.clone(), SchedulerKind::Ddim, 10).unwrap();
+        let sched =
+            Scheduler::new(s.clone(), SchedulerKind::Ddim, PredictionType::Epsilon, 10).unwrap();
         let mut x = x0.clone();
         s.add_noise(&mut x, &noise, sched.timesteps[3]);
         sched.step(&noise, 3, &mut x, &mut rng);
@@ -241,9 +284,36 @@ mod tests {
     }
 
     #[test]
+    fn sample_prediction_with_the_true_x0_steps_like_the_true_noise() {
+        let s = NoiseSchedule::squaredcos_cap_v2(100).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let x0: Vec<f32> = (0..112).map(|i| ((i as f32) * 0.21).cos() * 0.8).collect();
+        let noise: Vec<f32> = (0..112).map(|_| rng.sample(StandardNormal)).collect();
+        for kind in [SchedulerKind::Ddim, SchedulerKind::Ddpm] {
+            let by = |prediction| Scheduler::new(s.clone(), kind, prediction, 10).unwrap();
+            let (eps_sched, x0_sched) = (by(PredictionType::Epsilon), by(PredictionType::Sample));
+            for index in [0, 4, 9] {
+                let mut x = x0.clone();
+                s.add_noise(&mut x, &noise, eps_sched.timesteps[index]);
+                let (mut a, mut b) = (x.clone(), x);
+                eps_sched.step(&noise, index, &mut a, &mut ChaCha8Rng::seed_from_u64(5));
+                x0_sched.step(&x0, index, &mut b, &mut ChaCha8Rng::seed_from_u64(5));
+                let err = a
+                    .iter()
+                    .zip(&b)
+                    .map(|(p, q)| (p - q).abs())
+                    .fold(0.0, f32::max);
+                // ε from x0 divides by √(1 − ᾱ) (≈ 0.03 at t = 0): f32 rounding only.
+                assert!(err < 1e-3, "{kind:?} index {index}: {err}");
+            }
+        }
+    }
+
+    #[test]
     fn ddpm_final_step_is_x0_and_noise_is_seeded() {
         let s = NoiseSchedule::squaredcos_cap_v2(100).unwrap();
-        let sched = Scheduler::new(s.clone(), SchedulerKind::Ddpm, 100).unwrap();
+        let sched =
+            Scheduler::new(s.clone(), SchedulerKind::Ddpm, PredictionType::Epsilon, 100).unwrap();
         let x0 = vec![0.5f32; 14];
         let noise = vec![0.3f32; 14];
         let mut x = x0.clone();

@@ -1,4 +1,4 @@
-//! Training (§3.4): ε-prediction MSE, AdamW, cosine learning rate with linear warm-up, EMA
+//! Training (§3.4): ε-prediction MSE (or `x0`-MSE, `policy.prediction_type`), AdamW, cosine learning rate with linear warm-up, EMA
 //! of the weights, per-epoch validation on held-out episodes, `last`/`best` checkpoints,
 //! early stopping and resume.
 //!
@@ -122,6 +122,7 @@ impl Batcher<'_> {
                 samples.len() * t_o * self.data.channels() * self.data.height() * self.data.width(),
             ),
             poses: Vec::with_capacity(samples.len() * t_o * POSE_DIM),
+            actions: Vec::with_capacity(samples.len() * h * POSE_DIM),
             noisy_actions: Vec::with_capacity(samples.len() * h * POSE_DIM),
             noise: Vec::with_capacity(samples.len() * h * POSE_DIM),
             timesteps: Vec::with_capacity(samples.len()),
@@ -138,6 +139,7 @@ impl Batcher<'_> {
                 .map(|_| rng.sample(StandardNormal))
                 .collect();
             let k = rng.random_range(0..self.schedule.num_train_timesteps());
+            batch.actions.extend_from_slice(&actions);
             self.schedule.add_noise(&mut actions, &noise, k);
             batch.noisy_actions.extend(actions);
             batch.noise.extend(noise);

@@ -265,10 +265,10 @@ fn training_falls_writes_its_files_and_resumes() {
     assert_eq!(second.log[..5], first.log[..]);
     assert!(second.log[5].step > first.log[4].step);
     let mut policy = ActPolicy::load(&second.last_checkpoint, Some(&config)).unwrap();
-    assert_eq!(
-        policy.predict(&DEMOS.history(0, 1)).unwrap().poses.len(),
-        16
-    );
+    let chunk = policy.predict(&DEMOS.history(0, 1)).unwrap();
+    assert_eq!(chunk.poses.len(), 16);
+    // The observed pose enters with qw ≥ 0, the sign of the training set.
+    assert_eq!(policy.predict(&DEMOS.history_flipped(0, 1)).unwrap(), chunk);
     let other = ActConfig {
         latent_dim: 4,
         ..config

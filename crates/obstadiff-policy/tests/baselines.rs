@@ -9,6 +9,7 @@ use common::{TwoDemos, device_turn, diffusion_overfit_schedule};
 use obstadiff_core::policy::Policy;
 use obstadiff_policy::config::EncoderKind;
 use obstadiff_policy::resnet::ImageInput;
+use obstadiff_policy::scheduler::PredictionType;
 use obstadiff_policy::{DiffusionPolicy, PolicyConfig, TrainingSet, train};
 
 const DEMOS: TwoDemos = TwoDemos {
@@ -29,24 +30,23 @@ fn dp_policy(image_input: ImageInput) -> PolicyConfig {
         down_dims: vec![64, 128],
         step_embed_dim: 32,
         num_inference_steps: 10,
+        prediction_type: PredictionType::Sample,
         ..PolicyConfig::default()
     }
 }
 
 /// Training loss falls ≥ 10× and the DDIM samples (EMA weights of the `last` checkpoint,
 /// centre crop) from each demonstration's first frame lie within 0.1 of its positions, on
-/// the schedule of the ObstaDiff overfit test (1500 steps).
+/// the schedule of the ObstaDiff overfit test (1000 steps, clean-action prediction).
 ///
-/// Status: both fail as the ObstaDiff overfit test does (tests/training.rs), only worse.
-/// Measured (dev profile, 2 busy cores, ≈ 3 CPU-minutes each): the training loss falls 46×
-/// (DP(RGB) 1.106 → 0.024, DP(TOB) 1.079 → 0.023), but the largest position errors of the
-/// DDIM samples are 1.03 / 0.88 (DP(RGB), episodes 0 / 1) and 1.12 / 0.83 (DP(TOB)). With
-/// batch 17, 750 epochs, lr 3e-3 and 100 DDIM steps the loss falls 100× and the errors stay
-/// 1.27 / 1.12 and 1.22 / 0.92. An error of ~1.3 is the distance to the *other*
-/// demonstration (x ramps to ±0.65 within a chunk): the samples follow a demonstration, not
-/// the observation. The structured ObstaDiff policy after 500 steps does the same — from
-/// either episode's first frame, the DDIM noise seed decides which way x goes. The encoder
-/// differs from ObstaDiff's; the U-Net, scheduler and trainer do not.
+/// Status: both still fail, where the ObstaDiff test now passes. Measured (release, 2 busy
+/// cores, 12 Dec): the loss falls 77× (DP(RGB) 0.31 → 0.0040), but the largest position
+/// errors are 0.55 / 0.60 (DP(RGB), episodes 0 / 1) and 0.43 / 0.61 (DP(TOB)): the samples
+/// do not tell the two episodes apart. The two observations differ only in where the
+/// target box sits (left or right quarter), and this encoder averages its last feature map
+/// over the image (DP's global pooling, §4.1), which keeps what is there but hardly where;
+/// the structured encoder's spatial softmax keeps exactly that. Before the switch to
+/// clean-action prediction (ε, 1500 steps) the errors were 0.8–1.3.
 fn overfits(data: &TrainingSet, policy: &PolicyConfig) {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
@@ -88,13 +88,13 @@ fn overfits(data: &TrainingSet, policy: &PolicyConfig) {
 }
 
 #[test]
-#[ignore = "DDIM samples 0.8–1.1 off after 1500 steps though the loss falls 46× (as the ObstaDiff overfit test)"]
+#[ignore = "DDIM samples 0.43–0.61 off after 1000 steps: global pooling hardly keeps where the target is, see the doc"]
 fn dp_rgb_overfits_two_demonstrations() {
     overfits(&DEMOS.rgb_set(), &dp_policy(ImageInput::Rgb));
 }
 
 #[test]
-#[ignore = "DDIM samples 0.8–1.1 off after 1500 steps though the loss falls 46× (as the ObstaDiff overfit test)"]
+#[ignore = "DDIM samples 0.43–0.61 off after 1000 steps: global pooling hardly keeps where the target is, see the doc"]
 fn dp_tob_overfits_two_demonstrations() {
     overfits(&DEMOS.tob_set(), &dp_policy(ImageInput::Tob));
 }

@@ -94,7 +94,9 @@ impl Policy for ActPolicy {
             c.image_input
                 .append_pixels(frame, c.obs_height, c.obs_width, &mut images)
                 .map_err(|e| Error::Data(format!("history {i}: {e}")))?;
-            poses.extend_from_slice(&frame.ee_pose.to_vec7_f32());
+            // In the sign of the training set (`qw ≥ 0`): the other sign of the same rotation
+            // would be an input the network never saw.
+            poses.extend_from_slice(&frame.ee_pose.canonical().to_vec7_f32());
         }
         let actions = self.plan(&images, &poses, histories.len())?;
         action_chunks(&actions, c.chunk_size)

@@ -23,13 +23,13 @@ pub fn device_turn() -> std::sync::MutexGuard<'static, ()> {
     DEVICE.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The diffusion overfit tests' schedule (ObstaDiff, DP(RGB), DP(TOB)): 300 epochs of batch
-/// 8, lr 1e-3, 20 warm-up steps, EMA capped at 0.95 (Diffusion Policy's 500 warm-up steps
+/// The diffusion overfit tests' schedule (ObstaDiff, DP(RGB), DP(TOB)): 100 epochs of batch
+/// 8 (500 steps), lr 1e-3, 20 warm-up steps, EMA capped at 0.95 (Diffusion Policy's 500 warm-up steps
 /// and 0.9999 cap are for runs of 10⁵ steps), no validation split.
 pub fn diffusion_overfit_schedule() -> TrainConfig {
     TrainConfig {
         batch_size: 8,
-        epochs: 300,
+        epochs: 200,
         lr: 1e-3,
         warmup_steps: 20,
         ema_max_decay: 0.95,
@@ -157,6 +157,20 @@ impl TwoDemos {
             },
             ee_pose: Pose::from_vec7_f32(&self.pose(episode, 0)).unwrap(),
         });
+        h
+    }
+
+    /// [`Self::history`] with every observed pose's quaternion negated (the same rotation).
+    pub fn history_flipped(&self, episode: usize, n_obs_steps: usize) -> ObsHistory {
+        let mut h = ObsHistory::new(n_obs_steps).unwrap();
+        for f in self.history(episode, n_obs_steps).frames() {
+            let mut v = f.ee_pose.to_vec7_f32();
+            v[3..].iter_mut().for_each(|q| *q = -*q);
+            h.push(PolicyFrame {
+                ee_pose: Pose::from_vec7_f32(&v).unwrap(),
+                ..f.clone()
+            });
+        }
         h
     }
 
