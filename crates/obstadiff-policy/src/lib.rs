@@ -13,6 +13,8 @@
 //!   GroupNorm 8, FiLM scale + bias, unused finest skip), PyTorch-equivalent default
 //!   initialisation (uniform ±1/√fan_in) drawn from the device generator seeded by
 //!   `policy.seed`; it runs channel-last with each convolution as one GEMM (same sums);
+//!   inference runs the same arithmetic in plain Rust with fused loops
+//!   ([`unet_infer::InferenceUnet`], equal to the burn forward within 1e-4);
 //! - data: the training set stores images as `u8` (`round(255·v)`: TOB masks exact, depth
 //!   to 1/255) and decodes them per batch ([`data`]);
 //! - schedulers: diffusers' `squaredcos_cap_v2`, K = 100, ε-prediction (the quick preset
@@ -51,6 +53,7 @@ pub mod scheduler;
 pub mod speed;
 pub mod train;
 pub mod unet;
+pub mod unet_infer;
 
 pub use config::{EncoderKind, POSE_DIM, PolicyConfig, TrainConfig};
 pub use data::TrainingSet;

@@ -1,10 +1,11 @@
 //! Inference: the trained (EMA) network sampling a chunk of 16 end-effector poses by DDIM,
 //! behind core's [`Policy`] trait.
 //!
-//! Per re-plan the encoder runs once on the `T_o` frames and the FiLM terms of the global
-//! condition are computed once; the step-embedding FiLM terms are computed once per
-//! scheduler (see [`crate::unet`]). Each denoising step then runs only the U-Net's
-//! convolutions. The initial noise comes from a ChaCha8 generator seeded with
+//! Per re-plan the encoder (burn) runs once on the `T_o` frames and the FiLM terms of the
+//! global condition are computed once; the step-embedding FiLM terms are computed once per
+//! scheduler. Each denoising step then runs only the U-Net's convolutions, in the plain-Rust
+//! [`InferenceUnet`] built from the checkpoint's weights (burn's module stays the training
+//! path). The initial noise comes from a ChaCha8 generator seeded with
 //! `config.seed` (so the same seed and observations give the same chunk).
 
 use std::path::Path;
@@ -22,13 +23,12 @@ use crate::model::DiffusionModel;
 use crate::normalizer::Normalizer;
 use crate::resnet::Crop;
 use crate::scheduler::{NoiseSchedule, Scheduler, SchedulerKind};
-use crate::unet::{GlobalFilm, StepFilm};
+use crate::unet_infer::{GlobalFilm, InferenceUnet, StepFilm};
 use crate::{Error, Result};
 
 /// What stays fixed over the denoising steps of one re-plan.
 #[derive(Clone, Debug)]
 pub struct Conditioning {
-    batch: usize,
     film: GlobalFilm,
 }
 
@@ -38,7 +38,10 @@ pub struct Conditioning {
 pub struct DiffusionPolicy {
     net: Trained<PolicyConfig>,
     scheduler: Scheduler,
+    unet: InferenceUnet,
     step_film: StepFilm,
+    /// The network output of the current step (reused).
+    output: Vec<f32>,
     rng: ChaCha8Rng,
 }
 
@@ -59,7 +62,8 @@ impl DiffusionPolicy {
         Self::from_trained(Trained::load(path, expected)?)
     }
 
-    /// The DDIM scheduler, its step-embedding FiLM cache and the noise generator.
+    /// The inference U-Net, the DDIM scheduler, its step-embedding FiLM cache and the noise
+    /// generator.
     fn from_trained(net: Trained<PolicyConfig>) -> Result<Self> {
         let config = &net.config;
         let schedule = NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?;
@@ -69,12 +73,15 @@ impl DiffusionPolicy {
             config.prediction_type,
             config.num_inference_steps,
         )?;
-        let step_film = net.model.unet.step_film(&scheduler.timesteps, &net.device);
+        let unet = InferenceUnet::new(&net.model.unet)?;
+        let step_film = unet.step_film(&scheduler.timesteps);
         let rng = ChaCha8Rng::seed_from_u64(config.seed);
         Ok(Self {
             net,
             scheduler,
+            unet,
             step_film,
+            output: Vec::new(),
             rng,
         })
     }
@@ -95,11 +102,7 @@ impl DiffusionPolicy {
             self.scheduler.prediction,
             steps,
         )?;
-        self.step_film = self
-            .net
-            .model
-            .unet
-            .step_film(&scheduler.timesteps, &self.net.device);
+        self.step_film = self.unet.step_film(&scheduler.timesteps);
         self.scheduler = scheduler;
         self.net.config.num_inference_steps = steps;
         Ok(())
@@ -123,14 +126,16 @@ impl DiffusionPolicy {
             batch * c.n_obs_steps,
             &self.net.device,
         )?;
-        let global = self
+        let global: Vec<f32> = self
             .net
             .model
             .encoder
-            .global_cond(tobs, poses, batch, Crop::Center)?;
+            .global_cond(tobs, poses, batch, Crop::Center)?
+            .into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| Error::Data(format!("reading the global condition: {e:?}")))?;
         Ok(Conditioning {
-            batch,
-            film: self.net.model.unet.global_film(global),
+            film: self.unet.global_film(&global, batch)?,
         })
     }
 
@@ -143,17 +148,17 @@ impl DiffusionPolicy {
 
     /// One DDIM step (`index` into the scheduler's timesteps) on normalised actions `x`.
     pub fn denoise_step(&mut self, cond: &Conditioning, x: &mut [f32], index: usize) -> Result<()> {
-        let shape = [cond.batch, self.net.config.horizon, POSE_DIM];
-        let sample = Tensor::<3>::from_data(TensorData::new(x.to_vec(), shape), &self.net.device);
-        let output: Vec<f32> = self
-            .net
-            .model
-            .unet
-            .forward_cached(sample, &self.step_film, index, &cond.film)
-            .into_data()
-            .try_to_vec::<f32>()
-            .map_err(|e| Error::Data(format!("reading the U-Net output: {e:?}")))?;
-        self.scheduler.step(&output, index, x, &mut self.rng);
+        let want = cond.film.batch() * self.net.config.horizon * POSE_DIM;
+        if x.len() != want {
+            return Err(Error::Data(format!(
+                "{} action values for a conditioning of {want}",
+                x.len()
+            )));
+        }
+        self.output.resize(want, 0.0);
+        self.unet
+            .forward(x, &self.step_film, index, &cond.film, &mut self.output)?;
+        self.scheduler.step(&self.output, index, x, &mut self.rng);
         Ok(())
     }
 

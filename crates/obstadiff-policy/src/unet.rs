@@ -9,11 +9,8 @@
 //! the same resolution, then a transposed conv; final conv block + 1×1 conv. The finest
 //! skip is left unused, exactly as in the reference.
 //!
-//! FiLM is `Linear(Mish([s; g]))` with `s` the step embedding and `g` the global condition;
-//! because Mish acts per element, this equals `W_s·Mish(s) + W_g·Mish(g) + b`. Inference
-//! uses that split: the step part is computed once per scheduler timestep
-//! ([`StepFilm`]) and the global part once per re-plan ([`GlobalFilm`]), so a denoising
-//! step runs only the convolutions.
+//! This burn module is what trains and what checkpoints store; inference runs the same
+//! arithmetic in plain Rust ([`crate::unet_infer`], built from this module's weights).
 
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
@@ -100,8 +97,8 @@ pub fn group_norm(norm: &GroupNorm, x: Tensor<3>) -> Tensor<3> {
 /// Conv1d (padding k/2) → GroupNorm → Mish.
 #[derive(Module, Debug)]
 pub struct Conv1dBlock {
-    conv: Conv1d,
-    norm: GroupNorm,
+    pub(crate) conv: Conv1d,
+    pub(crate) norm: GroupNorm,
 }
 
 impl Conv1dBlock {
@@ -124,12 +121,12 @@ impl Conv1dBlock {
 /// Two conv blocks with FiLM between them and a residual path.
 #[derive(Module, Debug)]
 pub struct ConditionalResidualBlock1d {
-    block1: Conv1dBlock,
-    block2: Conv1dBlock,
+    pub(crate) block1: Conv1dBlock,
+    pub(crate) block2: Conv1dBlock,
     /// `Linear(cond, 2C)`: first half scale, second half bias.
-    cond_encoder: Linear,
-    residual: Option<Conv1d>,
-    channels: usize,
+    pub(crate) cond_encoder: Linear,
+    pub(crate) residual: Option<Conv1d>,
+    pub(crate) channels: usize,
 }
 
 impl ConditionalResidualBlock1d {
@@ -155,25 +152,6 @@ impl ConditionalResidualBlock1d {
         self.cond_encoder.forward(mish(cond))
     }
 
-    /// Step part `W_s·Mish(s) + b` for `mish_step [B, d_step]`.
-    fn film_step(&self, mish_step: Tensor<2>) -> Tensor<2> {
-        let w = self.cond_encoder.weight.val();
-        let [_, out] = w.dims();
-        let d = mish_step.dims()[1];
-        let mut y = mish_step.matmul(w.slice([0..d, 0..out]));
-        if let Some(b) = &self.cond_encoder.bias {
-            y = y + b.val().unsqueeze_dim(0);
-        }
-        y
-    }
-
-    /// Global part `W_g·Mish(g)` for `mish_global [B, d_global]`, given the step width.
-    fn film_global(&self, mish_global: Tensor<2>, step_dim: usize) -> Tensor<2> {
-        let w = self.cond_encoder.weight.val();
-        let [rows, out] = w.dims();
-        mish_global.matmul(w.slice([step_dim..rows, 0..out]))
-    }
-
     /// `x [B, T, C_in]`, `film [B, 2C]` → `[B, T, C]`.
     pub fn forward(&self, x: Tensor<3>, film: Tensor<2>) -> Tensor<3> {
         let [b, _] = film.dims();
@@ -194,16 +172,16 @@ impl ConditionalResidualBlock1d {
 /// One resolution level: two residual blocks and an optional resampling conv.
 #[derive(Module, Debug)]
 pub struct DownLevel {
-    res1: ConditionalResidualBlock1d,
-    res2: ConditionalResidualBlock1d,
-    downsample: Option<Conv1d>,
+    pub(crate) res1: ConditionalResidualBlock1d,
+    pub(crate) res2: ConditionalResidualBlock1d,
+    pub(crate) downsample: Option<Conv1d>,
 }
 
 #[derive(Module, Debug)]
 pub struct UpLevel {
-    res1: ConditionalResidualBlock1d,
-    res2: ConditionalResidualBlock1d,
-    upsample: ConvTranspose1d,
+    pub(crate) res1: ConditionalResidualBlock1d,
+    pub(crate) res2: ConditionalResidualBlock1d,
+    pub(crate) upsample: ConvTranspose1d,
 }
 
 /// Sinusoidal embedding `[sin(t·f), cos(t·f)]`, `f_i = exp(−i·ln(10000)/(half − 1))`.
@@ -221,31 +199,17 @@ pub fn sinusoidal_embedding(timesteps: &[usize], dim: usize) -> Vec<f32> {
     out
 }
 
-/// Step-dependent FiLM terms of every residual block, one row per timestep.
-#[derive(Clone, Debug)]
-pub struct StepFilm {
-    /// Per block `[n_timesteps, 2C]`.
-    terms: Vec<Tensor<2>>,
-}
-
-/// Condition-dependent FiLM terms of every residual block for one batch of observations.
-#[derive(Clone, Debug)]
-pub struct GlobalFilm {
-    /// Per block `[B, 2C]`.
-    terms: Vec<Tensor<2>>,
-}
-
 /// The noise-prediction network.
 #[derive(Module, Debug)]
 pub struct ConditionalUnet1d {
-    step_mlp1: Linear,
-    step_mlp2: Linear,
-    down: Vec<DownLevel>,
-    mid: Vec<ConditionalResidualBlock1d>,
-    up: Vec<UpLevel>,
-    final_block: Conv1dBlock,
-    final_conv: Conv1d,
-    step_embed_dim: usize,
+    pub(crate) step_mlp1: Linear,
+    pub(crate) step_mlp2: Linear,
+    pub(crate) down: Vec<DownLevel>,
+    pub(crate) mid: Vec<ConditionalResidualBlock1d>,
+    pub(crate) up: Vec<UpLevel>,
+    pub(crate) final_block: Conv1dBlock,
+    pub(crate) final_conv: Conv1d,
+    pub(crate) step_embed_dim: usize,
 }
 
 impl ConditionalUnet1d {
@@ -335,51 +299,6 @@ impl ConditionalUnet1d {
         let step = self.step_embedding(timesteps, &sample.device());
         let cond = Tensor::cat(vec![step, global_cond], 1);
         let films: Vec<Tensor<2>> = self.blocks().iter().map(|b| b.film(cond.clone())).collect();
-        self.forward_film(sample, &films)
-    }
-
-    /// FiLM step terms for the given scheduler timesteps.
-    pub fn step_film(&self, timesteps: &[usize], device: &Device) -> StepFilm {
-        let s = mish(self.step_embedding(timesteps, device));
-        StepFilm {
-            terms: self
-                .blocks()
-                .iter()
-                .map(|b| b.film_step(s.clone()))
-                .collect(),
-        }
-    }
-
-    /// FiLM global terms for a batch of conditions `[B, G]`.
-    pub fn global_film(&self, global_cond: Tensor<2>) -> GlobalFilm {
-        let g = mish(global_cond);
-        GlobalFilm {
-            terms: self
-                .blocks()
-                .iter()
-                .map(|b| b.film_global(g.clone(), self.step_embed_dim))
-                .collect(),
-        }
-    }
-
-    /// ε prediction using cached FiLM terms: row `index` of `step` (the timestep) plus the
-    /// per-sample `global` terms.
-    pub fn forward_cached(
-        &self,
-        sample: Tensor<3>,
-        step: &StepFilm,
-        index: usize,
-        global: &GlobalFilm,
-    ) -> Tensor<3> {
-        let films: Vec<Tensor<2>> = step
-            .terms
-            .iter()
-            .zip(&global.terms)
-            .map(|(s, g)| {
-                let [_, w] = s.dims();
-                g.clone() + s.clone().slice([index..index + 1, 0..w])
-            })
-            .collect();
         self.forward_film(sample, &films)
     }
 
@@ -479,33 +398,17 @@ mod tests {
     }
 
     #[test]
-    fn unet_maps_sequences_to_sequences_and_cache_agrees() {
+    fn unet_maps_sequences_to_sequences() {
         let device = Device::flex();
-        let c = config();
-        let net = ConditionalUnet1d::new(&c, &device);
+        let net = ConditionalUnet1d::new(&config(), &device);
         assert_eq!(net.down.len(), 3);
         assert_eq!(net.up.len(), 2);
-        let x = Tensor::<3>::random(
-            [2, 16, 7],
-            burn::tensor::Distribution::Normal(0.0, 1.0),
-            &device,
-        );
+        let x = normal([2, 16, 7], &device);
         let g = Tensor::<2>::random(
             [2, 10],
             burn::tensor::Distribution::Normal(0.0, 1.0),
             &device,
         );
-        let y = net.forward(x.clone(), &[7, 7], g.clone());
-        assert_eq!(y.dims(), [2, 16, 7]);
-        let step = net.step_film(&[3, 7], &device);
-        let y2 = net.forward_cached(x, &step, 1, &net.global_film(g));
-        let a: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
-        let b: Vec<f32> = y2.into_data().try_to_vec::<f32>().unwrap();
-        let max = a
-            .iter()
-            .zip(&b)
-            .map(|(p, q)| (p - q).abs())
-            .fold(0.0, f32::max);
-        assert!(max < 1e-4, "cached FiLM differs by {max}");
+        assert_eq!(net.forward(x, &[7, 7], g).dims(), [2, 16, 7]);
     }
 }
