@@ -59,7 +59,7 @@ enum Job {
 }
 
 /// Scenes an interaction job may try, its own first.
-const REPLAY_CANDIDATES: usize = 3;
+const REPLAY_CANDIDATES: usize = 6;
 
 const REPLAY_SEED: u64 = 0x4e70_1a7e;
 

@@ -34,11 +34,12 @@
 //!    (no stereo shadow of a near leaf over it).
 //!
 //! On the training scenes and trial sets of greenhouse seed 2025 this finds a bottleneck
-//! in 76/90 training scenes, 16/20 TPG, 19/21 OLG and 18/20 TAG trials. The rest (mostly
-//! on the third training obstacle configuration, the fruit behind the bushy plant) have no
-//! free candidate: every line of sight that clears the foliage leads the approach through
-//! stems (see the crate README). `obstadiff collect` leaves those training scenes out and
-//! the reference controllers fail those trials.
+//! in 65/90 training scenes (1, 12 and 12 missing in configurations 1–3), 14/20 TPG,
+//! 14/21 OLG and 17/20 TAG trials. The rest have no free candidate: every line of sight
+//! that clears the foliage leads the approach through stems or leaves (see the crate
+//! README). `obstadiff collect` redraws those training scenes' target poses
+//! ([`crate::trials::redrawn_training_trial`]); the reference controllers fail those trials
+//! as `no_bottleneck`.
 
 use nalgebra::{Matrix3, UnitQuaternion};
 use obstadiff_core::{Pose, TargetStateParams, target_state};
@@ -183,13 +184,17 @@ fn depth_visible(world: &World, arm: &Sawyer, q: &Joints) -> bool {
 /// Along the interaction approach, stems and rigid structures stay this far from every
 /// robot part, metres (room for the start perturbation and the tremor of the demos).
 pub const APPROACH_STEM_CLEARANCE_M: f64 = 0.004;
-/// Along the interaction approach, foliage may be brushed to this depth, metres (the
-/// environment fails a trial at `sim.penetration_limit_m`, 0.03 by default). Measured
-/// trade-off (quick preset, expert controller): with no brushing allowed (4 mm clearance
-/// from foliage too) 34 of 90 training scenes and 20 of 61 trials have no bottleneck and
-/// the expert row is TSR 41 % / OCR 25 %; with 1 cm, 14 and 8, and TSR 61 % / OCR 49 %
-/// (every collision in the replay). We keep the benchmark mostly solvable.
-pub const APPROACH_FOLIAGE_DEPTH_M: f64 = 0.01;
+/// Along the interaction approach, foliage may be brushed to this depth, metres: none. The
+/// benchmark counts any obstacle contact as a collision (OCR), so an approach that brushes
+/// a leaf is not a free corridor. Measured trade-off on the quick preset's expert row
+/// (`obstadiff eval --controller expert`, with the joints-at-arrival check of
+/// [`super::demo`]): allowing 1 cm of brushing, 8 of 61 trials have no bottleneck and the
+/// row is TSR 78.7 % / OCR 37.7 % (all 23 collisions leaf brushes of 0.1–3.1 mm, 22 of
+/// them also on this scene's own straight approach); allowing none, 16 trials have no
+/// bottleneck and the row is TSR 70.5 % / OCR 8.2 % (5 brushes of 0.2–0.6 mm, all from
+/// one replay entry whose perturbed start turns its path 1.1° off the axis). Before that
+/// check (1 cm allowed) the numbers were 57.4 % / 47.5 %.
+pub const APPROACH_FOLIAGE_DEPTH_M: f64 = 0.0;
 /// How much closer than the environment's touch distance the interaction demonstrations
 /// press the tip, metres: the teacher touches the fruit's surface itself, not just comes
 /// within `sim.touch_distance_m` (0.01) of it. A replayed entry then ends about this far
