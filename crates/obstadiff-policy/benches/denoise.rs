@@ -1,5 +1,5 @@
-//! One DDIM denoising step and one full re-plan (encoder on 2 frames + N steps) of the
-//! quick preset at batch 1, and one training step at batch 32.
+//! One DDIM denoising step (batch 1 and 4) and one full re-plan (encoder on 2 frames + N
+//! steps) of the quick preset at batch 1, and one training step at batch 32.
 //! `cargo bench -p obstadiff-policy`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -15,6 +15,14 @@ fn bench(c: &mut Criterion) {
     let mut x = policy.initial_noise(1);
     c.bench_function("quick/ddim_step_b1", |b| {
         b.iter(|| policy.denoise_step(&cond, &mut x, 50).unwrap())
+    });
+    // Batched trials: 4 sequences share one pass over the weights.
+    let (tobs4, poses4) = synthetic_frames(&config, 4 * config.n_obs_steps, 2);
+    let poses4: Vec<f32> = poses4.iter().flatten().copied().collect();
+    let cond4 = policy.condition(&tobs4, &poses4, 4).unwrap();
+    let mut x4 = policy.initial_noise(4);
+    c.bench_function("quick/ddim_step_b4", |b| {
+        b.iter(|| policy.denoise_step(&cond4, &mut x4, 50).unwrap())
     });
     c.bench_function("quick/encoder_b1", |b| {
         b.iter(|| policy.condition(&tobs, &poses, 1).unwrap())

@@ -4,7 +4,8 @@
 //!
 //! [`InferenceUnet::new`] copies the weights out of the burn module once, pre-arranged for
 //! the matrix products: a convolution's weight `[C_out, C_in, k]` becomes `[k·C_in, C_out]`
-//! with rows ordered `(tap, channel)`. Activations are channel-last sequences with zero rows
+//! with rows ordered `(tap, channel)`, stored as contiguous panels of 16 output channels
+//! ([`Panels`]). Activations are channel-last sequences with zero rows
 //! around each sample ([`Seq`]), so the receptive field of every output position is one
 //! contiguous slice of the buffer and a convolution is a single matrix product whose
 //! left-hand rows are overlapping windows of the buffer (no im2col copy). The stride-2
@@ -21,11 +22,14 @@
 //! ([`GlobalFilm`]), and a denoising step adds the two rows.
 //!
 //! The matrix products use the `gemm` crate (the one burn-flex itself uses, so no new code
-//! in the build) on the global rayon pool that burn-flex also uses (no second pool, no
-//! oversubscription); `gemm` splits only the products above its size threshold (at batch 1
-//! the mid-level convolutions). Measured at batch 1 on 2 cores: 0.86–0.88 ms per step of
-//! the quick U-Net against 0.99 ms single-threaded. Everything else is a single thread: a
-//! step's elementwise work is a few thousand values per block.
+//! in the build), one call per weight panel. At batch 1 a product has 4–16 rows, so a step
+//! is bound by reading the weights (15 MB for the quick U-Net, 1 GB for the paper's);
+//! panels made a skinny product ~2× faster than the row-major `[k·C_in, C_out]` matrix
+//! (4 × 1280 × 256: 58 vs 116 µs; 4 × 10240 × 2048: 4.4 vs 8.6 ms). It runs on one thread:
+//! `gemm`'s own split of the row-major products over the two cores gained ~13 % per step,
+//! less than the panels on one core, and splitting the panels over two rayon tasks gave
+//! nothing beyond the noise on this shared 2-core machine (figures in the crate README);
+//! a second thread also competes with the runtime's other work.
 
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::{GroupNorm, Linear};
@@ -37,60 +41,87 @@ use crate::unet::{
 };
 use crate::{Error, Result};
 
-/// Threading of the matrix products: `gemm` picks the thread count (see the module docs).
-const PARALLELISM: Parallelism = Parallelism::Rayon(0);
-
 fn values<const D: usize>(t: Tensor<D>, what: &str) -> Result<Vec<f32>> {
     t.into_data()
         .try_to_vec::<f32>()
         .map_err(|e| Error::Data(format!("reading the U-Net's {what}: {e:?}")))
 }
 
+/// Columns per weight panel: two AVX2 vectors, the row block of gemm's f32 kernel.
+const PANEL: usize = 16;
+
+/// A weight matrix `[depth, n]` as column panels of [`PANEL`] columns, each panel
+/// `[depth, PANEL]` contiguous (the last one zero-padded). The product kernel walks a
+/// panel as one forward stream; on the row-major matrix it read `depth` rows `4·n` bytes
+/// apart, a page each at the paper's widths.
+#[derive(Debug)]
+struct Panels {
+    data: Vec<f32>,
+    depth: usize,
+    n: usize,
+}
+
+impl Panels {
+    /// From the row-major `w [depth, n]`.
+    fn new(w: &[f32], depth: usize, n: usize) -> Self {
+        let mut data = vec![0.0; n.div_ceil(PANEL) * depth * PANEL];
+        for (q, row) in w.chunks_exact(n).enumerate() {
+            for (o, &v) in row.iter().enumerate() {
+                data[(o / PANEL * depth + q) * PANEL + o % PANEL] = v;
+            }
+        }
+        Self { data, depth, n }
+    }
+}
+
 /// `out[i, :] (+)= Σ_q lhs[start + i·step + q] · w[q, :]` for `i < rows`, `q < depth`, with
-/// `w` row-major `[depth, n]` and `out` row-major `[rows, n]`. The windows of `lhs` may
-/// overlap (`step < depth`): that is how a convolution reads its receptive fields.
-#[allow(clippy::too_many_arguments)]
+/// `out` row-major `[rows, n]`. The windows of `lhs` may overlap (`step < depth`): that is
+/// how a convolution reads its receptive fields.
 fn matmul_rows(
     lhs: &[f32],
     start: usize,
     step: usize,
     rows: usize,
-    depth: usize,
-    w: &[f32],
-    n: usize,
+    w: &Panels,
     out: &mut [f32],
     accumulate: bool,
 ) {
+    let (depth, n) = (w.depth, w.n);
     if rows == 0 || n == 0 {
         return;
     }
     assert!(depth > 0 && start + (rows - 1) * step + depth <= lhs.len());
-    assert_eq!(w.len(), depth * n);
+    assert_eq!(w.data.len(), n.div_ceil(PANEL) * depth * PANEL);
     assert!(out.len() >= rows * n);
-    // SAFETY: the asserts above keep every element gemm reads (`lhs` windows, `w`) and
-    // writes (`out`, `rows × n`) inside the slices; `out` does not alias the inputs.
-    unsafe {
-        gemm::gemm(
-            rows,
-            n,
-            depth,
-            out.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            lhs.as_ptr().add(start),
-            1,
-            step as isize,
-            w.as_ptr(),
-            1,
-            n as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            PARALLELISM,
-        );
+    for (p, panel) in w.data.chunks_exact(depth * PANEL).enumerate() {
+        let cols = PANEL.min(n - p * PANEL);
+        // SAFETY: the asserts above keep every element gemm reads (the `lhs` windows, this
+        // panel) and writes (`out` rows `< rows`, columns `p·PANEL .. p·PANEL + cols`)
+        // inside the slices; `out` does not alias the inputs. gemm's view is transposed:
+        // `out^T [cols, rows] = panel^T · windows^T`.
+        unsafe {
+            gemm::gemm(
+                cols,
+                rows,
+                depth,
+                out.as_mut_ptr().add(p * PANEL),
+                n as isize,
+                1,
+                accumulate,
+                panel.as_ptr(),
+                PANEL as isize,
+                1,
+                lhs.as_ptr().add(start),
+                step as isize,
+                1,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                Parallelism::None,
+            );
+        }
     }
 }
 
@@ -164,37 +195,37 @@ impl Seq {
     }
 }
 
-/// `Linear` as `y = x·W + b`, `W [d_in, d_out]` (burn's layout).
+/// A `Linear`'s weight `[d_in, d_out]` (burn's layout, row-major) and bias.
+fn linear_values(l: &Linear) -> Result<(Vec<f32>, Vec<f32>, [usize; 2])> {
+    let w = l.weight.val();
+    let dims = w.dims();
+    let b = match &l.bias {
+        Some(b) => values(b.val(), "linear bias")?,
+        None => vec![0.0; dims[1]],
+    };
+    Ok((values(w, "linear weight")?, b, dims))
+}
+
+/// `Linear` as `y = x·W + b`.
 #[derive(Debug)]
 struct Dense {
-    w: Vec<f32>,
+    w: Panels,
     b: Vec<f32>,
-    d_in: usize,
-    d_out: usize,
 }
 
 impl Dense {
     fn new(l: &Linear) -> Result<Self> {
-        let w = l.weight.val();
-        let [d_in, d_out] = w.dims();
-        let b = match &l.bias {
-            Some(b) => values(b.val(), "linear bias")?,
-            None => vec![0.0; d_out],
-        };
+        let (w, b, [d_in, d_out]) = linear_values(l)?;
         Ok(Self {
-            w: values(w, "linear weight")?,
+            w: Panels::new(&w, d_in, d_out),
             b,
-            d_in,
-            d_out,
         })
     }
 
     /// `x [rows, d_in]` → `[rows, d_out]`.
     fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
         let mut y: Vec<f32> = (0..rows).flat_map(|_| self.b.iter().copied()).collect();
-        matmul_rows(
-            x, 0, self.d_in, rows, self.d_in, &self.w, self.d_out, &mut y, true,
-        );
+        matmul_rows(x, 0, self.w.depth, rows, &self.w, &mut y, true);
         y
     }
 }
@@ -202,7 +233,7 @@ impl Dense {
 /// A convolution as `[k·C_in, C_out]`, rows `(tap, input channel)`.
 #[derive(Debug)]
 struct Conv {
-    w: Vec<f32>,
+    w: Panels,
     bias: Vec<f32>,
     c_in: usize,
     c_out: usize,
@@ -227,7 +258,7 @@ impl Conv {
             None => vec![0.0; c_out],
         };
         Ok(Self {
-            w: t,
+            w: Panels::new(&t, k * c_in, c_out),
             bias,
             c_in,
             c_out,
@@ -244,17 +275,7 @@ impl Conv {
         let rows = x.batch * x.stride() - 2 * x.pad;
         let mut out = bufs.zeros(rows * self.c_out);
         let c = x.channels;
-        matmul_rows(
-            &x.data,
-            (x.pad - p) * c,
-            c,
-            rows,
-            self.k * c,
-            &self.w,
-            self.c_out,
-            &mut out,
-            false,
-        );
+        matmul_rows(&x.data, (x.pad - p) * c, c, rows, &self.w, &mut out, false);
         out
     }
 
@@ -269,9 +290,7 @@ impl Conv {
             (x.pad - 1) * c,
             2 * c,
             rows,
-            3 * c,
             &self.w,
-            self.c_out,
             &mut g,
             false,
         );
@@ -296,7 +315,7 @@ impl Conv {
 /// ConvTranspose1d (k4, s2, p1) as `[C_in, 4·C_out]`, columns `(tap, output channel)`.
 #[derive(Debug)]
 struct Upsample {
-    w: Vec<f32>,
+    w: Panels,
     bias: Vec<f32>,
     c_in: usize,
     c_out: usize,
@@ -323,7 +342,7 @@ impl Upsample {
             None => vec![0.0; c_out],
         };
         Ok(Self {
-            w: t,
+            w: Panels::new(&t, c_in, 4 * c_out),
             bias,
             c_in,
             c_out,
@@ -336,9 +355,7 @@ impl Upsample {
         let (co, n, s) = (self.c_out, 4 * self.c_out, x.stride());
         let rows = x.batch * s;
         let mut z = bufs.zeros(rows * n);
-        matmul_rows(
-            &x.data, 0, x.channels, rows, x.channels, &self.w, n, &mut z, false,
-        );
+        matmul_rows(&x.data, 0, x.channels, rows, &self.w, &mut z, false);
         let mut y = Seq::zeros(bufs, x.batch, 2 * x.len, co, x.pad);
         // Tap `j` of input row `r` (a padding row's product is zero).
         let tap = |r: usize, j: usize| &z[r * n + j * co..][..co];
@@ -462,18 +479,30 @@ impl ConvBlock {
 struct ResBlock {
     block1: ConvBlock,
     block2: ConvBlock,
-    cond: Dense,
+    /// FiLM `Linear(cond, 2C)` split by input rows: step embedding, global condition.
+    film_step: Panels,
+    film_global: Panels,
+    film_bias: Vec<f32>,
     residual: Option<Conv>,
     channels: usize,
     film_offset: usize,
 }
 
 impl ResBlock {
-    fn new(r: &ConditionalResidualBlock1d, film_offset: usize) -> Result<Self> {
+    fn new(r: &ConditionalResidualBlock1d, step_dim: usize, film_offset: usize) -> Result<Self> {
+        let (w, film_bias, [d_in, d_out]) = linear_values(&r.cond_encoder)?;
+        if d_in <= step_dim {
+            return Err(Error::Config(format!(
+                "FiLM input {d_in} not above the step embedding {step_dim}"
+            )));
+        }
+        let (w_step, w_global) = w.split_at(step_dim * d_out);
         Ok(Self {
             block1: ConvBlock::new(&r.block1)?,
             block2: ConvBlock::new(&r.block2)?,
-            cond: Dense::new(&r.cond_encoder)?,
+            film_step: Panels::new(w_step, step_dim, d_out),
+            film_global: Panels::new(w_global, d_in - step_dim, d_out),
+            film_bias,
             residual: r.residual.as_ref().map(Conv::new).transpose()?,
             channels: r.channels,
             film_offset,
@@ -590,7 +619,7 @@ impl InferenceUnet {
     pub fn new(unet: &ConditionalUnet1d) -> Result<Self> {
         let mut offset = 0;
         let mut block = |r: &ConditionalResidualBlock1d| {
-            let b = ResBlock::new(r, offset);
+            let b = ResBlock::new(r, unet.step_embed_dim, offset);
             offset += 2 * r.channels;
             b
         };
@@ -622,7 +651,7 @@ impl InferenceUnet {
             .first()
             .ok_or_else(|| Error::Config("a U-Net without levels".into()))?
             .res1;
-        let global_dim = first.cond.d_in - unet.step_embed_dim;
+        let global_dim = first.film_global.depth;
         Ok(Self {
             step_mlp1: Dense::new(&unet.step_mlp1)?,
             step_mlp2: Dense::new(&unet.step_mlp2)?,
@@ -663,9 +692,9 @@ impl InferenceUnet {
         s.iter_mut().for_each(|v| *v = mish(*v));
         let mut terms = vec![0.0; n * self.film_width];
         for blk in self.blocks() {
-            let w = blk.cond.d_out;
-            let mut part: Vec<f32> = (0..n).flat_map(|_| blk.cond.b.iter().copied()).collect();
-            matmul_rows(&s, 0, d, n, d, &blk.cond.w[..d * w], w, &mut part, true);
+            let w = blk.film_bias.len();
+            let mut part: Vec<f32> = (0..n).flat_map(|_| blk.film_bias.iter().copied()).collect();
+            matmul_rows(&s, 0, d, n, &blk.film_step, &mut part, true);
             for (row, p) in terms
                 .chunks_exact_mut(self.film_width)
                 .zip(part.chunks_exact(w))
@@ -678,7 +707,7 @@ impl InferenceUnet {
 
     /// FiLM global terms for `batch` conditions `global [batch, global_dim]`.
     pub fn global_film(&self, global: &[f32], batch: usize) -> Result<GlobalFilm> {
-        let (g, d) = (self.global_dim, self.step_embed_dim);
+        let g = self.global_dim;
         if batch == 0 || global.len() != batch * g {
             return Err(Error::Data(format!(
                 "global condition of {} values for batch {batch} × {g}",
@@ -688,19 +717,9 @@ impl InferenceUnet {
         let m: Vec<f32> = global.iter().map(|&v| mish(v)).collect();
         let mut terms = vec![0.0; batch * self.film_width];
         for blk in self.blocks() {
-            let w = blk.cond.d_out;
+            let w = blk.film_bias.len();
             let mut part = vec![0.0; batch * w];
-            matmul_rows(
-                &m,
-                0,
-                g,
-                batch,
-                g,
-                &blk.cond.w[d * w..],
-                w,
-                &mut part,
-                false,
-            );
+            matmul_rows(&m, 0, g, batch, &blk.film_global, &mut part, false);
             for (row, p) in terms
                 .chunks_exact_mut(self.film_width)
                 .zip(part.chunks_exact(w))
