@@ -5,15 +5,15 @@
 //! [`InferenceUnet::new`] copies the weights out of the burn module once, pre-arranged for
 //! the matrix products: a convolution's weight `[C_out, C_in, k]` becomes `[k·C_in, C_out]`
 //! with rows ordered `(tap, channel)`, stored as contiguous panels of 16 output channels
-//! ([`Panels`]). Activations are channel-last sequences with zero rows
-//! around each sample ([`Seq`]), so the receptive field of every output position is one
+//! (`Panels`). Activations are channel-last sequences with zero rows
+//! around each sample (`Seq`), so the receptive field of every output position is one
 //! contiguous slice of the buffer and a convolution is a single matrix product whose
 //! left-hand rows are overlapping windows of the buffer (no im2col copy). The stride-2
 //! downsample is the same product with windows two rows apart; the transposed convolution
 //! (k4, s2, p1) is one product with the four taps side by side, `[C_in, 4·C_out]`,
 //! followed by the scatter `y[2u] = x[u]·W₁ + x[u−1]·W₃`, `y[2u+1] = x[u+1]·W₀ + x[u]·W₂`.
 //! Bias, GroupNorm, Mish, FiLM and the residual sum are one pass over each conv's output.
-//! Buffers are recycled between calls ([`Buffers`]): after the first forward a step
+//! Buffers are recycled between calls (`Buffers`): after the first forward a step
 //! allocates nothing but the few-element list of skips.
 //!
 //! FiLM is `Linear(Mish([s; g]))` with `s` the step embedding and `g` the global condition;
