@@ -108,6 +108,42 @@ impl Data {
     }
 }
 
+/// The training batches of both probes: windows in reshuffled epochs, fresh noise and
+/// diffusion steps, all from one generator seeded with 0.
+struct Draws {
+    rng: ChaCha8Rng,
+    order: Vec<usize>,
+    n: usize,
+}
+
+impl Draws {
+    fn new(n: usize) -> Self {
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(0),
+            order: Vec::new(),
+            n,
+        }
+    }
+
+    fn next(&mut self, data: &Data, sch: &NoiseSchedule, bs: usize) -> Batch {
+        if self.order.len() < bs {
+            let mut o: Vec<usize> = (0..self.n).collect();
+            o.shuffle(&mut self.rng);
+            self.order.extend(o);
+        }
+        let samples: Vec<usize> = self.order.drain(..bs).collect();
+        let noise: Vec<Vec<f32>> = (0..bs)
+            .map(|_| {
+                (0..16 * 7)
+                    .map(|_| self.rng.sample(StandardNormal))
+                    .collect()
+            })
+            .collect();
+        let ks: Vec<usize> = (0..bs).map(|_| self.rng.random_range(0..100)).collect();
+        data.batch(&samples, &noise, &ks, sch)
+    }
+}
+
 fn scalar(t: burn::tensor::Tensor<1>) -> f64 {
     let v: Vec<f32> = t.into_data().try_to_vec().unwrap();
     v[0] as f64
@@ -150,23 +186,12 @@ fn main() {
         .with_epsilon(1e-8)
         .with_weight_decay(1e-6)
         .init();
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
     let n = data.sampler.len();
-    let mut order: Vec<usize> = Vec::new();
+    let mut draws = Draws::new(n);
     let started = Instant::now();
     let mut window_loss = 0.0;
     for step in 0..steps {
-        if order.len() < bs {
-            let mut o: Vec<usize> = (0..n).collect();
-            o.shuffle(&mut rng);
-            order.extend(o);
-        }
-        let samples: Vec<usize> = order.drain(..bs).collect();
-        let noise: Vec<Vec<f32>> = (0..bs)
-            .map(|_| (0..16 * 7).map(|_| rng.sample(StandardNormal)).collect())
-            .collect();
-        let ks: Vec<usize> = (0..bs).map(|_| rng.random_range(0..100)).collect();
-        let b = data.batch(&samples, &noise, &ks, &sch);
+        let b = draws.next(&data, &sch, bs);
         let loss = model.loss(&b, &config, &ad, Crop::Center).unwrap();
         window_loss += scalar(loss.clone().inner());
         let grads = GradientsParams::from_grads(loss.backward(), &model);
@@ -265,23 +290,12 @@ fn unet_only(
         }
         Tensor::<2>::from_data(TensorData::new(c, [b.size, 16]), dev)
     };
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
     let n = data.sampler.len();
-    let mut order: Vec<usize> = Vec::new();
+    let mut draws = Draws::new(n);
     let started = Instant::now();
     let mut wl = 0.0;
     for step in 0..steps {
-        if order.len() < bs {
-            let mut o: Vec<usize> = (0..n).collect();
-            o.shuffle(&mut rng);
-            order.extend(o);
-        }
-        let samples: Vec<usize> = order.drain(..bs).collect();
-        let noise: Vec<Vec<f32>> = (0..bs)
-            .map(|_| (0..112).map(|_| rng.sample(StandardNormal)).collect())
-            .collect();
-        let ks: Vec<usize> = (0..bs).map(|_| rng.random_range(0..100)).collect();
-        let b = data.batch(&samples, &noise, &ks, sch);
+        let b = draws.next(data, sch, bs);
         let x = Tensor::<3>::from_data(TensorData::new(b.noisy_actions.clone(), [bs, 16, 7]), &ad);
         let e = Tensor::<3>::from_data(TensorData::new(target(&b), [bs, 16, 7]), &ad);
         let loss = (net.forward(x, &b.timesteps, cond_of(&b, &ad)) - e)
