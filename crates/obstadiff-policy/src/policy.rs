@@ -21,7 +21,7 @@ use crate::checkpoint::Trained;
 use crate::config::{POSE_DIM, PolicyConfig};
 use crate::model::DiffusionModel;
 use crate::normalizer::Normalizer;
-use crate::resnet::Crop;
+use crate::resnet::{Crop, ObsEncoder};
 use crate::scheduler::{NoiseSchedule, Scheduler, SchedulerKind};
 use crate::unet_infer::{GlobalFilm, InferenceUnet, StepFilm};
 use crate::{Error, Result};
@@ -36,7 +36,12 @@ pub struct Conditioning {
 /// encoder).
 #[derive(Debug)]
 pub struct DiffusionPolicy {
-    net: Trained<PolicyConfig>,
+    /// The burn encoder, run once per re-plan; the burn U-Net is dropped once its weights
+    /// are copied into `unet` (the paper preset's U-Net alone is about 1 GB).
+    encoder: ObsEncoder,
+    config: PolicyConfig,
+    normalizer: Normalizer,
+    device: Device,
     scheduler: Scheduler,
     unet: InferenceUnet,
     step_film: StepFilm,
@@ -65,7 +70,12 @@ impl DiffusionPolicy {
     /// The inference U-Net, the DDIM scheduler, its step-embedding FiLM cache and the noise
     /// generator.
     fn from_trained(net: Trained<PolicyConfig>) -> Result<Self> {
-        let config = &net.config;
+        let Trained {
+            model: DiffusionModel { encoder, unet },
+            config,
+            normalizer,
+            device,
+        } = net;
         let schedule = NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?;
         let scheduler = Scheduler::new(
             schedule,
@@ -73,11 +83,14 @@ impl DiffusionPolicy {
             config.prediction_type,
             config.num_inference_steps,
         )?;
-        let unet = InferenceUnet::new(&net.model.unet)?;
+        let unet = InferenceUnet::new(&unet)?;
         let step_film = unet.step_film(&scheduler.timesteps);
         let rng = ChaCha8Rng::seed_from_u64(config.seed);
         Ok(Self {
-            net,
+            encoder,
+            config,
+            normalizer,
+            device,
             scheduler,
             unet,
             step_film,
@@ -87,11 +100,11 @@ impl DiffusionPolicy {
     }
 
     pub fn config(&self) -> &PolicyConfig {
-        &self.net.config
+        &self.config
     }
 
     pub fn normalizer(&self) -> &Normalizer {
-        &self.net.normalizer
+        &self.normalizer
     }
 
     /// Changes the number of DDIM steps per re-plan (recomputes the step FiLM cache).
@@ -104,7 +117,7 @@ impl DiffusionPolicy {
         )?;
         self.step_film = self.unet.step_film(&scheduler.timesteps);
         self.scheduler = scheduler;
-        self.net.config.num_inference_steps = steps;
+        self.config.num_inference_steps = steps;
         Ok(())
     }
 
@@ -116,19 +129,17 @@ impl DiffusionPolicy {
     /// Encodes `batch · T_o` frames: `tobs` (the `image_input` image, C×H×W each, `[0, 1]`)
     /// and raw poses (7 each). The ResNet encoder sees the centre crop, as DP at evaluation.
     pub fn condition(&self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Conditioning> {
-        let c = &self.net.config;
+        let c = &self.config;
         let mut poses = poses.to_vec();
-        self.net.normalizer.ee_pose.normalize(&mut poses);
+        self.normalizer.ee_pose.normalize(&mut poses);
         let (tobs, poses) = frame_tensors(
             [c.image_input.channels(), c.obs_height, c.obs_width],
             tobs,
             poses,
             batch * c.n_obs_steps,
-            &self.net.device,
+            &self.device,
         )?;
         let global: Vec<f32> = self
-            .net
-            .model
             .encoder
             .global_cond(tobs, poses, batch, Crop::Center)?
             .into_data()
@@ -141,14 +152,14 @@ impl DiffusionPolicy {
 
     /// Initial noise for a batch, `batch × horizon × 7`.
     pub fn initial_noise(&mut self, batch: usize) -> Vec<f32> {
-        (0..batch * self.net.config.horizon * POSE_DIM)
+        (0..batch * self.config.horizon * POSE_DIM)
             .map(|_| self.rng.sample(StandardNormal))
             .collect()
     }
 
     /// One DDIM step (`index` into the scheduler's timesteps) on normalised actions `x`.
     pub fn denoise_step(&mut self, cond: &Conditioning, x: &mut [f32], index: usize) -> Result<()> {
-        let want = cond.film.batch() * self.net.config.horizon * POSE_DIM;
+        let want = cond.film.batch() * self.config.horizon * POSE_DIM;
         if x.len() != want {
             return Err(Error::Data(format!(
                 "{} action values for a conditioning of {want}",
@@ -170,12 +181,12 @@ impl DiffusionPolicy {
         for index in 0..self.scheduler.timesteps.len() {
             self.denoise_step(&cond, &mut x, index)?;
         }
-        self.net.normalizer.action.unnormalize(&mut x);
+        self.normalizer.action.unnormalize(&mut x);
         Ok(x)
     }
 
     fn gather(&self, histories: &[&ObsHistory]) -> Result<(Vec<f32>, Vec<f32>)> {
-        let c = &self.net.config;
+        let c = &self.config;
         let mut tobs = Vec::new();
         let mut poses = Vec::new();
         for (i, h) in histories.iter().enumerate() {
@@ -206,11 +217,11 @@ impl Policy for DiffusionPolicy {
     type Error = Error;
 
     fn n_obs_steps(&self) -> usize {
-        self.net.config.n_obs_steps
+        self.config.n_obs_steps
     }
 
     fn horizon(&self) -> usize {
-        self.net.config.horizon
+        self.config.horizon
     }
 
     fn predict_batch(&mut self, histories: &[&ObsHistory]) -> Result<Vec<ActionChunk>> {
@@ -219,7 +230,7 @@ impl Policy for DiffusionPolicy {
         }
         let (tobs, poses) = self.gather(histories)?;
         let actions = self.plan(&tobs, &poses, histories.len())?;
-        action_chunks(&actions, self.net.config.horizon)
+        action_chunks(&actions, self.config.horizon)
     }
 }
 
