@@ -25,7 +25,8 @@
 //!   warm-up steps, EMA power 0.75 / inv_gamma 1 / max 0.9999, validation on the 10 %
 //!   held-out episodes (seed 42) with the EMA weights;
 //! - baselines (§4.1): [`resnet`] is DP's real-image ResNet-18 (torchvision layout,
-//!   GroupNorm with `C/16` groups, no pretrained weights, global average pool → 512-D,
+//!   GroupNorm with `C/16` groups, no pretrained weights, global average pool → 512-D, scaled
+//!   by `1/√512` so it does not drown the pose,
 //!   random 90 % crop in training, centre crop at evaluation) with the
 //!   [`resnet::ObsEncoder`] seam for the U-Net — `policy.encoder = "resnet18"` with
 //!   `policy.image_input = "rgb" | "rgbd" | "tob"` gives DP(RGB), DP(RGB-D), DP(TOB), trained

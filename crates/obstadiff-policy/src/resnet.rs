@@ -19,6 +19,20 @@
 //!
 //! [`DpResnetEncoder`] is DP's observation encoder with this backbone: per step
 //! `[ResNet feature 512 ‖ normalised 7-D pose]` = 519-D, `T_o = 2` → 1038-D global condition.
+//!
+//! Feature scale (the one deviation from DP, measured): the pooled feature enters the
+//! condition times `1/√D` (`D = 8·base`, `1/√512` in ResNet-18). DP concatenates it raw, but
+//! after the last block's ReLU each dimension averages ≈ 0.9 (norm ≈ 17 at `D = 128`), while
+//! the pose's dimensions lie in `[−1, 1]`. AdamW moves every FiLM weight by about `lr` per
+//! step, so the image inputs shift the FiLM terms by about `lr·Σ|f|` per step and drown the
+//! pose. Measured on the 2-demo overfit test (tests/baselines.rs, 1000 steps, lr 1e-3): the
+//! unscaled DP(RGB) read the episode from the image but ignored the pose — its clean-action
+//! prediction at k = 99 was the same with the pose of frame 0 or of frame 12 and changed
+//! with the noise — so its DDIM samples missed by 0.55 / 0.60; with a frozen random backbone
+//! it still ignored the pose (0.37 / 0.38), with the image part zeroed it fitted (0.09 /
+//! 0.12), scaled by 0.1 it fitted (0.07 / 0.09). The scaled feature keeps everything the
+//! image holds (a constant factor the next linear layer could undo) and has a norm of order
+//! 1, as the pose vector.
 //! [`ObsEncoder`] is the seam that lets the U-Net be conditioned on either encoder.
 
 use burn::module::Module;
@@ -298,16 +312,25 @@ impl DpResnetEncoder {
         })
     }
 
+    /// `1/√D` for a `D`-dimensional pooled feature, so the image part of the condition has a
+    /// norm of order 1, as the normalised pose (see the module docs: unscaled, its ~0.9 mean
+    /// per dimension swamps the pose).
+    pub fn feature_scale(dim: usize) -> f32 {
+        1.0 / (dim.max(1) as f32).sqrt()
+    }
+
     /// Per-step feature width: `feature_dim + 7` (519 for ResNet-18).
     pub fn out_dim(config: ResnetConfig) -> usize {
         config.feature_dim() + POSE_DIM
     }
 
     /// `images [N, C, h, w]` in `[0, 1]` (already cropped) and normalised poses `[N, 7]` →
-    /// `[N, 512 + 7]`.
+    /// `[N, 512 + 7]`: the pooled feature times
+    /// [`Self::feature_scale`] (`1/√512`), then the pose.
     pub fn forward(&self, images: Tensor<4>, poses: Tensor<2>) -> Tensor<2> {
         let feats = self.backbone.pooled(to_signed(images));
-        Tensor::cat(vec![feats, poses], 1)
+        let scale = Self::feature_scale(feats.dims()[1]);
+        Tensor::cat(vec![feats.mul_scalar(scale), poses], 1)
     }
 }
 

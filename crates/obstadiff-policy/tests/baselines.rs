@@ -39,14 +39,11 @@ fn dp_policy(image_input: ImageInput) -> PolicyConfig {
 /// centre crop) from each demonstration's first frame lie within 0.1 of its positions, on
 /// the schedule of the ObstaDiff overfit test (1000 steps, clean-action prediction).
 ///
-/// Status: both still fail, where the ObstaDiff test now passes. Measured (release, 2 busy
-/// cores, 12 Dec): the loss falls 77× (DP(RGB) 0.31 → 0.0040), but the largest position
-/// errors are 0.55 / 0.60 (DP(RGB), episodes 0 / 1) and 0.43 / 0.61 (DP(TOB)): the samples
-/// do not tell the two episodes apart. The two observations differ only in where the
-/// target box sits (left or right quarter), and this encoder averages its last feature map
-/// over the image (DP's global pooling, §4.1), which keeps what is there but hardly where;
-/// the structured encoder's spatial softmax keeps exactly that. Before the switch to
-/// clean-action prediction (ε, 1500 steps) the errors were 0.8–1.3.
+/// Measured (release, 2 busy cores, 12 Dec, 1000 steps): DP(RGB) largest position errors
+/// 0.077 / 0.088 (episodes 0 / 1), DP(TOB) 0.077 / 0.081. Before the encoder scaled its
+/// pooled feature by `1/√D` (resnet.rs, "Feature scale") both failed at 0.43–0.61: the
+/// network told the episodes apart from the image but ignored the pose, i.e. where on the
+/// x ramp the first frame is, so the samples followed a phase chosen by the noise seed.
 fn overfits(data: &TrainingSet, policy: &PolicyConfig) {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
@@ -88,13 +85,11 @@ fn overfits(data: &TrainingSet, policy: &PolicyConfig) {
 }
 
 #[test]
-#[ignore = "DDIM samples 0.43–0.61 off after 1000 steps: global pooling hardly keeps where the target is, see the doc"]
 fn dp_rgb_overfits_two_demonstrations() {
     overfits(&DEMOS.rgb_set(), &dp_policy(ImageInput::Rgb));
 }
 
 #[test]
-#[ignore = "DDIM samples 0.43–0.61 off after 1000 steps: global pooling hardly keeps where the target is, see the doc"]
 fn dp_tob_overfits_two_demonstrations() {
     overfits(&DEMOS.tob_set(), &dp_policy(ImageInput::Tob));
 }
