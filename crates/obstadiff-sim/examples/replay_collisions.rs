@@ -17,7 +17,7 @@ use std::path::Path;
 use obstadiff_core::Pose;
 use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Environment, Event, TrialId};
-use obstadiff_sim::arm::Joints;
+use obstadiff_sim::arm::{IkParams, Joints};
 use obstadiff_sim::expert::bottleneck::{approach_is_free, bottleneck, interaction_aim};
 use obstadiff_sim::geometry::V3;
 use obstadiff_sim::scene::{ObjectKind, Role, SceneSpec};
@@ -152,6 +152,26 @@ fn execute(sim: &SimConfig, t: &Trial, before: &[Pose], replay: &[Pose]) -> Res<
     Ok(run)
 }
 
+/// Joints at `pose` along the straight tool path from home in 1 cm substeps, each solve
+/// seeded by the previous one (as the bottleneck search does); `None` where one fails.
+fn straight_from_home(arm: &Sawyer, pose: &Pose) -> Option<Joints> {
+    let mut q = arm.home();
+    let from = arm.tip_pose(&q);
+    let n = ((from.distance(pose) + 0.2 * from.angle_to(pose)) / 0.01)
+        .ceil()
+        .max(1.0) as usize;
+    for k in 1..=n {
+        q = arm
+            .ik(
+                &from.interpolate(pose, k as f64 / n as f64),
+                &q,
+                &IkParams::default(),
+            )
+            .ok()?;
+    }
+    Some(q)
+}
+
 /// Angle (degrees) between the tool-frame travel direction of the entry as recorded and
 /// that from its scene's unperturbed bottleneck.
 fn perturbation_deg(spec: &SceneSpec, start: &Pose, arm: &Sawyer) -> Res<(f64, f64)> {
@@ -249,14 +269,36 @@ fn main() -> Res<()> {
         let straight = execute(&sim, &t, before, &own)?;
         // The bottleneck's approach check from its own joints (straight IK from home) and
         // from the joints the arm has at the switch (after the planner's path).
-        let b = bottleneck(&world, &arm).ok_or("trial without bottleneck")?;
-        let free_b = approach_is_free(&world, &arm, &b.joints);
+        // (Trials without a bottleneck, which a policy runs anyway, have none to compare.)
+        let from_bottleneck = match bottleneck(&world, &arm) {
+            Some(b) => {
+                let dq = (0..7)
+                    .map(|i| (b.joints[i] - replayed.q_switch[i]).abs())
+                    .fold(0.0, f64::max);
+                let elbow = (arm.fk(&b.joints).joint_origin[4]
+                    - arm.fk(&replayed.q_switch).joint_origin[4])
+                    .norm();
+                format!(
+                    "free from b.joints {}, max|dq| {dq:.2} rad, j4 moved {:.0} mm, switch {:.0} mm before b",
+                    approach_is_free(&world, &arm, &b.joints),
+                    elbow * 1000.0,
+                    start.distance(&b.pose) * 1000.0,
+                )
+            }
+            None => "no bottleneck".to_string(),
+        };
         let free_now = approach_is_free(&world, &arm, &replayed.q_switch);
-        let dq = (0..7)
-            .map(|i| (b.joints[i] - replayed.q_switch[i]).abs())
-            .fold(0.0, f64::max);
-        let elbow =
-            (arm.fk(&b.joints).joint_origin[4] - arm.fk(&replayed.q_switch).joint_origin[4]).norm();
+        // How far the joints the path left the arm with are from those a straight tool
+        // path from home gives the same tool pose (the IK's path dependence).
+        let path_dependence = match straight_from_home(&arm, &arm.tip_pose(&replayed.q_switch)) {
+            Some(q) => format!(
+                "{:.2} rad",
+                (0..7)
+                    .map(|i| (q[i] - replayed.q_switch[i]).abs())
+                    .fold(0.0, f64::max)
+            ),
+            None => "unreachable".to_string(),
+        };
         let scene = &replay_scenes[entry];
         let (tilt, offset) = match perturbations.get(&entry) {
             Some(p) => *p,
@@ -273,7 +315,7 @@ fn main() -> Res<()> {
                 .map_or("none".to_string(), |(k, w)| format!("{k}: {w}"))
         };
         println!(
-            "{id} | {entry} ({}, {tilt:.1}°, {:.0}, {:.1}) | {}{} | {} | {:.1} / {:.1} | {} ; {} | free from b.joints {free_b}, from switch joints {free_now}, max|dq| {dq:.2} rad, j4 moved {:.0} mm, switch {:.0} mm before b",
+            "{id} | {entry} ({}, {tilt:.1}°, {:.0}, {:.1}) | {}{} | {} | {:.1} / {:.1} | {} ; {} | from switch joints {free_now}, straight from home to the switch pose max|dq| {path_dependence}, {from_bottleneck}",
             scene["trial"].as_str().unwrap_or("?"),
             offset * 1000.0,
             scene["contact_depth_m"].as_f64().unwrap_or(f64::NAN) * 1000.0,
@@ -288,8 +330,6 @@ fn main() -> Res<()> {
             replayed.max_off_axis_m * 1000.0,
             first(&straight),
             straight.ending,
-            elbow * 1000.0,
-            start.distance(&b.pose) * 1000.0,
         );
     }
     Ok(())

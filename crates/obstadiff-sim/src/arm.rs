@@ -21,7 +21,7 @@
 
 use std::f64::consts::FRAC_PI_2;
 
-use nalgebra::{Isometry3, Matrix6, SMatrix, Translation3, UnitQuaternion, Vector6};
+use nalgebra::{Isometry3, Matrix6, SMatrix, SVector, Translation3, UnitQuaternion, Vector6};
 use obstadiff_core::Pose;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -186,6 +186,10 @@ pub struct IkFailure {
     pub rotation_error: f64,
 }
 
+/// The posture term's gain of the measurements in [`Sawyer::ik`]: about seven iterations per
+/// solve settle the posture to [`IkParams::posture_tolerance`] along a 1 cm path.
+pub const POSTURE_GAIN: f64 = 0.5;
+
 /// Settings of the damped-least-squares solver.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IkParams {
@@ -199,6 +203,14 @@ pub struct IkParams {
     pub rotation_tolerance: f64,
     /// Metres of position error per radian of rotation error in the task-space error.
     pub rotation_weight: f64,
+    /// Gain `k` of the null-space posture term `(I − J⁺J)·k·(q_pref − q)` added to every
+    /// step, `q_pref` = [`Sawyer::home`]; 0 disables it. Off by default (measured: it makes
+    /// the joints path-independent but the expert and policy rows worse; see
+    /// [`Sawyer::ik`]); [`POSTURE_GAIN`] is the gain it was measured with.
+    pub posture_gain: f64,
+    /// With the posture term on, a descent ends only when its whole step (task and
+    /// posture) is below this many radians, so the redundant joint has settled too.
+    pub posture_tolerance: f64,
 }
 
 impl Default for IkParams {
@@ -210,6 +222,8 @@ impl Default for IkParams {
             position_tolerance: 5e-4,
             rotation_tolerance: 5e-3,
             rotation_weight: 0.3,
+            posture_gain: 0.0,
+            posture_tolerance: 1e-4,
         }
     }
 }
@@ -254,9 +268,11 @@ impl Sawyer {
             velocity: JOINTS.map(|j| j.4),
             home: HOME_SEED,
         };
-        // Home: the IK solution of the home pose on the branch of [`HOME_SEED`].
+        // Home: the IK solution of the home pose on the branch of [`HOME_SEED`] (the first
+        // one the descent reaches, without the posture term: home is its reference).
         let params = IkParams {
             restarts: 0,
+            posture_gain: 0.0,
             ..IkParams::default()
         };
         if let Ok(q) = s.ik(&home_pose(), &HOME_SEED, &params) {
@@ -265,7 +281,8 @@ impl Sawyer {
         s
     }
 
-    /// The home configuration (tool at [`home_pose`], camera looking at the plants).
+    /// The home configuration (tool at [`home_pose`], camera looking at the plants); also
+    /// the preferred posture of the IK's null-space term.
     pub fn home(&self) -> Joints {
         self.home
     }
@@ -316,6 +333,31 @@ impl Sawyer {
     /// Solves for joints reaching `target` (tool tip), starting from `seed` (normally the
     /// current joints, so consecutive solutions stay on one branch). Converged solutions
     /// away from the joint limits are preferred over ones pinned at a limit.
+    ///
+    /// Redundancy: the arm has seven joints for a six-dimensional pose, so every pose has a
+    /// one-parameter family of solutions (the elbow's swivel). Plain damped least squares
+    /// stops at the first solution it meets from the seed, so the joints at a pose depend
+    /// on the path taken to it: the arm reached a bottleneck pose with other elbow and wrist
+    /// joints than the bottleneck search checked from a straight path, and its links struck
+    /// stems on the approach the search had found free. With
+    /// [`IkParams::posture_gain`] `k > 0` every step adds the posture term
+    /// `(I − J⁺J)·k·(q_pref − q)` (`q_pref` = [`Sawyer::home`], `J⁺` the damped
+    /// pseudo-inverse), which moves the joints along the self-motion towards home without
+    /// moving the tool, and the descent runs until that motion has settled too: the
+    /// solution is the nearest point to home of the pose's self-motion (locally, on the
+    /// seed's branch), a function of the pose rather than of the path. Deterministic.
+    ///
+    /// Why it is off by default (quick preset, [`POSTURE_GAIN`], `obstadiff eval`, 61
+    /// trials): with it on, 40 instead of 45 trials have a bottleneck (the approach from the
+    /// home-nearest elbow is free less often than from the straight-path one); the expert
+    /// row falls from TSR 70.49 % / OCR 8.20 % to 60.66 % / 11.48 %, and the 10-epoch
+    /// ObstaDiff checkpoint from 18.03 % / 80.33 % to 9.84 % / 88.52 % (11.48–18.03 % /
+    /// 88.52 % with the preferred posture swivelled ±0.5 rad along home's self-motion).
+    /// It does what it is for — at 35 of the policy's 41 colliding switches the joints
+    /// were within 0.11 rad of the straight-from-home solution of the same pose, against
+    /// up to 3 rad without it — but the policy's collisions come from where it switches
+    /// (4–13 cm before the bottleneck, off its axis) and from contacts before the switch,
+    /// not from the elbow.
     pub fn ik(&self, target: &Pose, seed: &Joints, params: &IkParams) -> Result<Joints, IkFailure> {
         let mut best_err = (f64::INFINITY, f64::INFINITY);
         let mut pinned: Option<Joints> = None;
@@ -352,8 +394,31 @@ impl Sawyer {
         })
     }
 
-    /// One damped-least-squares descent from `q`.
-    fn dls(&self, target: &Pose, mut q: Joints, p: &IkParams) -> Result<Joints, (f64, f64)> {
+    /// One descent from `q`: plain damped least squares to the first solution, then, when
+    /// `p.posture_gain > 0`, a second descent with the posture term from it (see
+    /// [`Sawyer::ik`]). The plain solution stands where the second one fails or ends at a
+    /// joint limit, so the posture term never costs a solution: reaching the pose first
+    /// and settling the posture after keeps the solver's reach that of plain DLS.
+    fn dls(&self, target: &Pose, q: Joints, p: &IkParams) -> Result<Joints, (f64, f64)> {
+        let plain = self.descend(target, q, p, false)?;
+        if p.posture_gain <= 0.0 {
+            return Ok(plain);
+        }
+        match self.descend(target, plain, p, true) {
+            Ok(settled) if !self.at_limit(&settled) => Ok(settled),
+            _ => Ok(plain),
+        }
+    }
+
+    /// Damped-least-squares iterations from `q` (with the posture term if `posture`)
+    /// until the pose is within tolerance (and, with the posture term, its step settled).
+    fn descend(
+        &self,
+        target: &Pose,
+        mut q: Joints,
+        p: &IkParams,
+        posture: bool,
+    ) -> Result<Joints, (f64, f64)> {
         let mut err = (f64::INFINITY, f64::INFINITY);
         for _ in 0..p.iterations {
             let f = self.fk(&q);
@@ -361,7 +426,8 @@ impl Sawyer {
             let ep = target.position - tip;
             let er = (target.rotation * f.tip.rotation.inverse()).scaled_axis();
             err = (ep.norm(), er.norm());
-            if err.0 < p.position_tolerance && err.1 < p.rotation_tolerance {
+            let reached = err.0 < p.position_tolerance && err.1 < p.rotation_tolerance;
+            if reached && !posture {
                 return Ok(q);
             }
             let mut j = SMatrix::<f64, 6, DOF>::zeros();
@@ -385,7 +451,20 @@ impl Sawyer {
             let Some(chol) = a.cholesky() else {
                 return Err(err);
             };
-            let dq = j.transpose() * chol.solve(&e);
+            let mut dq = j.transpose() * chol.solve(&e);
+            if posture {
+                // The exact projector `I − Jᵀ(JJᵀ)⁻¹J`: the damped one would leak the pull
+                // into the task and leave the descent's fixed point off the target (by
+                // ≈ λ²/σ·k·|q_pref − q|, millimetres). Skipped where J is singular.
+                if let Some(exact) = (j * j.transpose()).cholesky() {
+                    let r =
+                        SVector::<f64, DOF>::from_fn(|i, _| p.posture_gain * (self.home[i] - q[i]));
+                    dq += r - j.transpose() * exact.solve(&(j * r));
+                }
+                if reached && dq.amax() < p.posture_tolerance {
+                    return Ok(q);
+                }
+            }
             let scale = (0.4 / dq.amax()).min(1.0);
             for i in 0..DOF {
                 q[i] += dq[i] * scale;
@@ -451,6 +530,84 @@ mod tests {
         let s = Sawyer::new();
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let params = IkParams::default();
+        let n = 200;
+        let mut ok = 0;
+        for _ in 0..n {
+            let q: Joints =
+                std::array::from_fn(|i| rng.random_range(s.lower[i] * 0.9..s.upper[i] * 0.9));
+            let target = s.tip_pose(&q);
+            if let Ok(sol) = s.ik(&target, &s.home(), &params) {
+                let p = s.tip_pose(&sol);
+                assert!(p.distance(&target) < 1e-3 && p.angle_to(&target) < 1e-2);
+                ok += 1;
+            }
+        }
+        assert!(ok * 100 >= 99 * n, "{ok}/{n}");
+    }
+
+    /// Joints after following straight tool paths through `waypoints` from home in 1 cm
+    /// substeps, each solve seeded by the previous one (as the environment and the
+    /// bottleneck search do); none may jump more than 0.2 rad.
+    fn follow(s: &Sawyer, waypoints: &[Pose], p: &IkParams) -> Joints {
+        let mut q = s.home();
+        let mut from = s.tip_pose(&q);
+        for to in waypoints {
+            let n = ((from.distance(to) + 0.2 * from.angle_to(to)) / 0.01).ceil() as usize;
+            for k in 1..=n {
+                let next = s
+                    .ik(&from.interpolate(to, k as f64 / n as f64), &q, p)
+                    .unwrap();
+                assert!((0..DOF).all(|i| (next[i] - q[i]).abs() < 0.2));
+                q = next;
+            }
+            from = *to;
+        }
+        q
+    }
+
+    #[test]
+    fn with_the_posture_term_the_joints_depend_on_the_pose_not_the_path() {
+        let s = Sawyer::new();
+        let home = home_pose();
+        let target = Pose::new(home.position + V3::new(0.25, 0.1, 0.05), home.rotation);
+        let turn = UnitQuaternion::from_euler_angles(0.5, 0.2, 0.6) * home.rotation;
+        let detours = [
+            Pose::new(home.position + V3::new(0.0, 0.3, 0.2), turn),
+            Pose::new(home.position + V3::new(0.1, -0.3, -0.1), turn),
+        ];
+        let spread = |p: &IkParams| {
+            let direct = follow(&s, &[target], p);
+            detours
+                .iter()
+                .map(|d| {
+                    let q = follow(&s, &[*d, target], p);
+                    assert!(s.tip_pose(&q).distance(&target) < 1e-3);
+                    (0..DOF)
+                        .map(|i| (q[i] - direct[i]).abs())
+                        .fold(0.0, f64::max)
+                })
+                .fold(0.0, f64::max)
+        };
+        let plain = spread(&IkParams::default());
+        let posture = spread(&IkParams {
+            posture_gain: POSTURE_GAIN,
+            ..IkParams::default()
+        });
+        // Plain DLS ends on elbows ≈ 1.2 rad apart; the posture term on one solution.
+        assert!(plain > 0.5, "plain DLS: {plain} rad");
+        assert!(posture < 0.01, "with the posture term: {posture} rad");
+    }
+
+    #[test]
+    fn with_the_posture_term_home_stays_home_and_every_reachable_pose_is_solved() {
+        let s = Sawyer::new();
+        let params = IkParams {
+            posture_gain: POSTURE_GAIN,
+            ..IkParams::default()
+        };
+        let q = s.ik(&home_pose(), &s.home(), &params).unwrap();
+        assert!((0..DOF).all(|i| (q[i] - s.home()[i]).abs() < 1e-3));
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
         let n = 200;
         let mut ok = 0;
         for _ in 0..n {
