@@ -39,11 +39,14 @@ fn dp_policy(image_input: ImageInput) -> PolicyConfig {
 /// centre crop) from each demonstration's first frame lie within 0.1 of its positions, on
 /// the schedule of the ObstaDiff overfit test (1000 steps, clean-action prediction).
 ///
-/// Measured (release, 2 busy cores, 12 Dec, 1000 steps): DP(RGB) largest position errors
-/// 0.077 / 0.088 (episodes 0 / 1), DP(TOB) 0.077 / 0.081. Before the encoder scaled its
-/// pooled feature by `1/√D` (resnet.rs, "Feature scale") both failed at 0.43–0.61: the
-/// network told the episodes apart from the image but ignored the pose, i.e. where on the
-/// x ramp the first frame is, so the samples followed a phase chosen by the noise seed.
+/// Measured (12 Dec, 1000 steps, the same in the dev and release profiles): DP(RGB) loss
+/// 0.301 → 1.22e-4 (÷2467), largest position errors 0.077 / 0.088 (episodes 0 / 1); DP(TOB)
+/// 0.236 → 9.85e-5 (÷2399), errors 0.077 / 0.081; about 4.5 min per test in the dev profile
+/// on the 2 busy cores (a ResNet step costs more than a structured-encoder step). Before the
+/// encoder scaled its pooled feature by `1/√D` (resnet.rs, "Feature scale") both failed at
+/// 0.43–0.61 (loss ÷77): the network told the episodes apart from the image but ignored the
+/// pose, i.e. where on the x ramp the first frame is, so the samples followed a phase chosen
+/// by the noise seed.
 fn overfits(data: &TrainingSet, policy: &PolicyConfig) {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();

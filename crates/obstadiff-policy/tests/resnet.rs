@@ -45,6 +45,49 @@ fn resnet18_feature_map_and_pooled_shapes() {
     assert!(Resnet18::new(bad, &device).is_err());
 }
 
+/// Each frame's row is `[pooled feature / √D ‖ pose]`: the image part keeps the backbone's
+/// feature up to the factor and has a norm of order 1 (unscaled it is ≈ 0.9 per dimension
+/// and drowned the pose, see the module docs), the pose passes unchanged.
+#[test]
+fn dp_feature_is_pooled_over_sqrt_dim_then_pose() {
+    let _turn = device_turn();
+    let device = Device::flex();
+    let config = ResnetConfig {
+        in_channels: 3,
+        base_width: 16,
+    };
+    let enc = DpResnetEncoder::new(config, &device).unwrap();
+    let data: Vec<f32> = (0..2 * 3 * 14 * 14)
+        .map(|i| (i as f32 * 0.37).sin() * 0.5 + 0.5)
+        .collect();
+    let images = Tensor::<4>::from_data(TensorData::new(data, [2, 3, 14, 14]), &device);
+    let pose: Vec<f32> = (0..14).map(|i| i as f32 / 7.0 - 1.0).collect();
+    let poses = Tensor::<2>::from_data(TensorData::new(pose.clone(), [2, 7]), &device);
+    let row: Vec<f32> = enc
+        .forward(images.clone(), poses)
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    let signed = images.mul_scalar(2.0).sub_scalar(1.0);
+    let pooled: Vec<f32> = enc
+        .backbone
+        .pooled(signed)
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    let d = config.feature_dim();
+    assert_eq!(row.len(), 2 * (d + 7));
+    for n in 0..2 {
+        let (feat, p) = row[n * (d + 7)..(n + 1) * (d + 7)].split_at(d);
+        for (f, raw) in feat.iter().zip(&pooled[n * d..(n + 1) * d]) {
+            assert!((f - raw / (d as f32).sqrt()).abs() < 1e-6, "{f} vs {raw}");
+        }
+        assert_eq!(p, &pose[n * 7..(n + 1) * 7]);
+        let norm = feat.iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!((0.1..5.0).contains(&norm), "feature norm {norm}");
+    }
+}
+
 #[test]
 fn dp_condition_is_two_steps_of_512_plus_pose() {
     let _turn = device_turn();
