@@ -6,7 +6,11 @@
 //! own straight approach from the same switch pose (same per-step progress, constant
 //! orientation) would also have touched something. The selected entry's start perturbation
 //! is measured as the angle between its tool-frame travel direction and the one from its
-//! scene's unperturbed bottleneck.
+//! scene's unperturbed bottleneck. Per trial it also says whether the approach is free from
+//! the joints at the switch, how far (max |Δq|) those joints are from the IK of the same
+//! tool pose along a straight path from home (the IK's path dependence), and, where the
+//! trial has a bottleneck (a policy runs trials without one too), the same comparisons with
+//! the bottleneck's joints. Works for any controller's evaluation.
 //!
 //! Run: `cargo run --release -p obstadiff-sim --example replay_collisions -- EVAL_DIR DATASET_DIR`
 //! (EVAL_DIR holds `trials.csv` and `logs/`).
