@@ -351,8 +351,9 @@ impl Sawyer {
     /// trials): with it on, 40 instead of 45 trials have a bottleneck (the approach from the
     /// home-nearest elbow is free less often than from the straight-path one); the expert
     /// row falls from TSR 70.49 % / OCR 8.20 % to 60.66 % / 11.48 %, and the 10-epoch
-    /// ObstaDiff checkpoint from 18.03 % / 80.33 % to 9.84 % / 88.52 % (11.48–18.03 % /
-    /// 88.52 % with the preferred posture swivelled ±0.5 rad along home's self-motion).
+    /// ObstaDiff checkpoint (same binary otherwise) from 18.03 % / 83.61 % to 9.84 % /
+    /// 88.52 % (11.48–18.03 % / 88.52 % with the preferred posture swivelled ±0.5 rad along
+    /// home's self-motion). It also takes about three times the iterations per solve.
     /// It does what it is for — at 35 of the policy's 41 colliding switches the joints
     /// were within 0.11 rad of the straight-from-home solution of the same pose, against
     /// up to 3 rad without it — but the policy's collisions come from where it switches
