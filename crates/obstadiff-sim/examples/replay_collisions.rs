@@ -22,7 +22,9 @@ use obstadiff_core::Pose;
 use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Environment, Event, TrialId};
 use obstadiff_sim::arm::{IkParams, Joints};
-use obstadiff_sim::expert::bottleneck::{approach_is_free, bottleneck, interaction_aim};
+use obstadiff_sim::expert::bottleneck::{
+    approach_is_free, bottleneck, continuous_ik, interaction_aim,
+};
 use obstadiff_sim::geometry::V3;
 use obstadiff_sim::scene::{ObjectKind, Role, SceneSpec};
 use obstadiff_sim::trials::Trial;
@@ -156,26 +158,6 @@ fn execute(sim: &SimConfig, t: &Trial, before: &[Pose], replay: &[Pose]) -> Res<
     Ok(run)
 }
 
-/// Joints at `pose` along the straight tool path from home in 1 cm substeps, each solve
-/// seeded by the previous one (as the bottleneck search does); `None` where one fails.
-fn straight_from_home(arm: &Sawyer, pose: &Pose) -> Option<Joints> {
-    let mut q = arm.home();
-    let from = arm.tip_pose(&q);
-    let n = ((from.distance(pose) + 0.2 * from.angle_to(pose)) / 0.01)
-        .ceil()
-        .max(1.0) as usize;
-    for k in 1..=n {
-        q = arm
-            .ik(
-                &from.interpolate(pose, k as f64 / n as f64),
-                &q,
-                &IkParams::default(),
-            )
-            .ok()?;
-    }
-    Some(q)
-}
-
 /// Angle (degrees) between the tool-frame travel direction of the entry as recorded and
 /// that from its scene's unperturbed bottleneck.
 fn perturbation_deg(spec: &SceneSpec, start: &Pose, arm: &Sawyer) -> Res<(f64, f64)> {
@@ -293,15 +275,21 @@ fn main() -> Res<()> {
         };
         let free_now = approach_is_free(&world, &arm, &replayed.q_switch);
         // How far the joints the path left the arm with are from those a straight tool
-        // path from home gives the same tool pose (the IK's path dependence).
-        let path_dependence = match straight_from_home(&arm, &arm.tip_pose(&replayed.q_switch)) {
+        // path from home gives the same tool pose (the IK's path dependence), as the
+        // bottleneck search computes them.
+        let from_home = continuous_ik(
+            &arm,
+            &IkParams::default(),
+            &arm.tip_pose(&replayed.q_switch),
+        );
+        let path_dependence = match from_home {
             Some(q) => format!(
                 "{:.2} rad",
                 (0..7)
                     .map(|i| (q[i] - replayed.q_switch[i]).abs())
                     .fold(0.0, f64::max)
             ),
-            None => "unreachable".to_string(),
+            None => "not reachable continuously from home".to_string(),
         };
         let scene = &replay_scenes[entry];
         let (tilt, offset) = match perturbations.get(&entry) {

@@ -526,24 +526,28 @@ mod tests {
         }
     }
 
-    #[test]
-    fn ik_reaches_at_least_99_percent_of_reachable_poses() {
-        let s = Sawyer::new();
+    /// Solves the tip poses of 200 random joint vectors (inside 90 % of the limits) from
+    /// home; asserts every solution is within 1 mm / 0.01 rad and that ≥ 99 % are solved.
+    fn solves_99_percent_of_reachable_poses(s: &Sawyer, params: &IkParams) {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let params = IkParams::default();
         let n = 200;
         let mut ok = 0;
         for _ in 0..n {
             let q: Joints =
                 std::array::from_fn(|i| rng.random_range(s.lower[i] * 0.9..s.upper[i] * 0.9));
             let target = s.tip_pose(&q);
-            if let Ok(sol) = s.ik(&target, &s.home(), &params) {
+            if let Ok(sol) = s.ik(&target, &s.home(), params) {
                 let p = s.tip_pose(&sol);
                 assert!(p.distance(&target) < 1e-3 && p.angle_to(&target) < 1e-2);
                 ok += 1;
             }
         }
         assert!(ok * 100 >= 99 * n, "{ok}/{n}");
+    }
+
+    #[test]
+    fn ik_reaches_at_least_99_percent_of_reachable_poses() {
+        solves_99_percent_of_reachable_poses(&Sawyer::new(), &IkParams::default());
     }
 
     /// Joints after following straight tool paths through `waypoints` from home in 1 cm
@@ -608,19 +612,6 @@ mod tests {
         };
         let q = s.ik(&home_pose(), &s.home(), &params).unwrap();
         assert!((0..DOF).all(|i| (q[i] - s.home()[i]).abs() < 1e-3));
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let n = 200;
-        let mut ok = 0;
-        for _ in 0..n {
-            let q: Joints =
-                std::array::from_fn(|i| rng.random_range(s.lower[i] * 0.9..s.upper[i] * 0.9));
-            let target = s.tip_pose(&q);
-            if let Ok(sol) = s.ik(&target, &s.home(), &params) {
-                let p = s.tip_pose(&sol);
-                assert!(p.distance(&target) < 1e-3 && p.angle_to(&target) < 1e-2);
-                ok += 1;
-            }
-        }
-        assert!(ok * 100 >= 99 * n, "{ok}/{n}");
+        solves_99_percent_of_reachable_poses(&s, &params);
     }
 }

@@ -136,7 +136,7 @@ pub fn pose_on_axis(fruit: &V3, axis: &V3, standoff: f64, roll_deg: f64) -> Pose
 /// substeps, each IK solve seeded by the previous one (as the environment does), with no
 /// joint jumping more than 0.2 rad or touching a limit: the bottleneck must lie on the
 /// branch of IK solutions the arm reaches continuously from home. `None` otherwise.
-fn continuous_ik(arm: &Sawyer, ik: &IkParams, pose: &Pose) -> Option<Joints> {
+pub fn continuous_ik(arm: &Sawyer, ik: &IkParams, pose: &Pose) -> Option<Joints> {
     let mut q = arm.home();
     let from = arm.tip_pose(&q);
     let n = ((from.distance(pose) + 0.2 * from.angle_to(pose)) / 0.01)
