@@ -21,7 +21,7 @@ use std::path::Path;
 use obstadiff_core::Pose;
 use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Environment, Event, TrialId};
-use obstadiff_sim::arm::{IkParams, Joints};
+use obstadiff_sim::arm::{IkParams, Joints, joint_gap};
 use obstadiff_sim::expert::bottleneck::{
     approach_is_free, bottleneck, continuous_ik, interaction_aim,
 };
@@ -258,9 +258,7 @@ fn main() -> Res<()> {
         // (Trials without a bottleneck, which a policy runs anyway, have none to compare.)
         let from_bottleneck = match bottleneck(&world, &arm) {
             Some(b) => {
-                let dq = (0..7)
-                    .map(|i| (b.joints[i] - replayed.q_switch[i]).abs())
-                    .fold(0.0, f64::max);
+                let dq = joint_gap(&b.joints, &replayed.q_switch);
                 let elbow = (arm.fk(&b.joints).joint_origin[4]
                     - arm.fk(&replayed.q_switch).joint_origin[4])
                     .norm();
@@ -283,12 +281,7 @@ fn main() -> Res<()> {
             &arm.tip_pose(&replayed.q_switch),
         );
         let path_dependence = match from_home {
-            Some(q) => format!(
-                "{:.2} rad",
-                (0..7)
-                    .map(|i| (q[i] - replayed.q_switch[i]).abs())
-                    .fold(0.0, f64::max)
-            ),
+            Some(q) => format!("{:.2} rad", joint_gap(&q, &replayed.q_switch)),
             None => "not reachable continuously from home".to_string(),
         };
         let scene = &replay_scenes[entry];

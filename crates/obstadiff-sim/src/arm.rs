@@ -32,6 +32,12 @@ pub const DOF: usize = 7;
 /// Joint angles, radians, j0 … j6.
 pub type Joints = [f64; DOF];
 
+/// The largest single-joint difference `max_i |a_i − b_i|` (radians): how far apart two
+/// configurations are for jump checks and path-dependence comparisons.
+pub fn joint_gap(a: &Joints, b: &Joints) -> f64 {
+    (0..DOF).map(|i| (a[i] - b[i]).abs()).fold(0.0, f64::max)
+}
+
 /// Distance from the hand flange to the gripper tip along the hand's z, metres.
 pub const GRIPPER_LENGTH: f64 = 0.15;
 
@@ -562,7 +568,7 @@ mod tests {
                 let next = s
                     .ik(&from.interpolate(to, k as f64 / n as f64), &q, p)
                     .unwrap();
-                assert!((0..DOF).all(|i| (next[i] - q[i]).abs() < 0.2));
+                assert!(joint_gap(&next, &q) < 0.2);
                 q = next;
             }
             from = *to;
@@ -587,9 +593,7 @@ mod tests {
                 .map(|d| {
                     let q = follow(&s, &[*d, target], p);
                     assert!(s.tip_pose(&q).distance(&target) < 1e-3);
-                    (0..DOF)
-                        .map(|i| (q[i] - direct[i]).abs())
-                        .fold(0.0, f64::max)
+                    joint_gap(&q, &direct)
                 })
                 .fold(0.0, f64::max)
         };

@@ -6,7 +6,7 @@ use obstadiff_core::Pose;
 use obstadiff_core::env::{Environment, Event, Observation, StepResult, TrialId, Violation};
 
 use crate::SimError;
-use crate::arm::{DOF, IkParams, Joints, Sawyer};
+use crate::arm::{DOF, IkParams, Joints, Sawyer, joint_gap};
 use crate::camera::{DepthSensor, Intrinsics};
 use crate::config::SimConfig;
 use crate::contact::{self, Contacts};
@@ -221,9 +221,7 @@ impl Environment for GreenhouseEnv {
 
         // Contacts along the motion, in joint-space substeps.
         let c = &self.config;
-        let span = (0..DOF)
-            .map(|i| (q_new[i] - q[i]).abs())
-            .fold(0.0, f64::max);
+        let span = joint_gap(&q_new, &q);
         let n = ((span / SUBSTEP_RAD).ceil() as usize).clamp(1, 50);
         let mut worst: Vec<contact::PartContact> = Vec::new();
         let mut min_clearance = c.clearance_cap_m;

@@ -44,7 +44,7 @@
 use nalgebra::{Matrix3, UnitQuaternion};
 use obstadiff_core::{Pose, TargetStateParams, target_state};
 
-use crate::arm::{IkParams, Joints, Sawyer};
+use crate::arm::{IkParams, Joints, Sawyer, joint_gap};
 use crate::camera::{DepthSensor, Intrinsics, camera_in_tool};
 use crate::config::SimConfig;
 use crate::contact;
@@ -146,9 +146,7 @@ pub fn continuous_ik(arm: &Sawyer, ik: &IkParams, pose: &Pose) -> Option<Joints>
         let next = arm
             .ik(&from.interpolate(pose, k as f64 / n as f64), &q, ik)
             .ok()?;
-        let jump = (0..crate::arm::DOF)
-            .map(|i| (next[i] - q[i]).abs())
-            .fold(0.0, f64::max);
+        let jump = joint_gap(&next, &q);
         if jump > 0.2 || arm.at_limit(&next) {
             return None;
         }
@@ -241,9 +239,7 @@ pub fn approach_is_free(world: &World, arm: &Sawyer, q: &Joints) -> bool {
         let Ok(next) = arm.ik(&pose, &q, &ik) else {
             return false;
         };
-        let jump = (0..crate::arm::DOF)
-            .map(|i| (next[i] - q[i]).abs())
-            .fold(0.0, f64::max);
+        let jump = joint_gap(&next, &q);
         if jump > 0.2 || arm.at_limit(&next) {
             return false;
         }

@@ -15,7 +15,7 @@ use obstadiff_core::Pose;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
-use crate::arm::{DOF, IkParams, Joints, Sawyer};
+use crate::arm::{IkParams, Joints, Sawyer, joint_gap};
 use crate::contact;
 use crate::geometry::V3;
 use crate::world::World;
@@ -118,7 +118,7 @@ impl Checker<'_> {
         for k in 1..=n {
             let pose = from.interpolate(to, k as f64 / n as f64);
             let next = self.arm.ik(&pose, &q, &self.ik).ok()?;
-            let jump = (0..DOF).map(|i| (next[i] - q[i]).abs()).fold(0.0, f64::max);
+            let jump = joint_gap(&next, &q);
             if jump > p.max_joint_jump || self.arm.at_limit(&next) {
                 return None;
             }
