@@ -41,6 +41,9 @@ pub trait CheckpointKind: Clone + Debug + PartialEq + Serialize + DeserializeOwn
     const KEYS: [&'static str; 3];
     /// Added to "metadata lacks KEY" when a key is missing.
     const MISSING_HINT: &'static str;
+    /// Config keys the weights do not depend on (sampling settings): a checkpoint loads
+    /// whatever they are, and the caller applies the expected values.
+    const INFERENCE_KEYS: &'static [&'static str] = &[];
 
     fn validate_config(&self) -> Result<()>;
     fn validate_normalizer(normalizer: &Self::Normalizer) -> Result<()>;
@@ -59,6 +62,7 @@ impl CheckpointKind for PolicyConfig {
         "obstadiff.normalizer",
     ];
     const MISSING_HINT: &'static str = "";
+    const INFERENCE_KEYS: &'static [&'static str] = &["num_inference_steps"];
 
     fn validate_config(&self) -> Result<()> {
         self.validate()
@@ -203,14 +207,14 @@ fn read_meta<C: CheckpointKind>(path: &Path, bytes: &[u8]) -> Result<Meta<C>> {
     })
 }
 
-/// The keys of two configs that differ, as `section.key: checkpoint A, config B`; `None`
-/// when they agree.
+/// The keys of two configs that differ, as `section.key: checkpoint A, config B`, apart
+/// from [`CheckpointKind::INFERENCE_KEYS`]; `None` when they agree.
 pub fn config_mismatch<C: CheckpointKind>(stored: &C, expected: &C) -> Option<String> {
     let table = |c: &C| toml::Table::try_from(c).unwrap_or_default();
     let (a, b) = (table(stored), table(expected));
     let diffs: Vec<String> = b
         .iter()
-        .filter(|(k, v)| a.get(*k) != Some(*v))
+        .filter(|(k, v)| !C::INFERENCE_KEYS.contains(&k.as_str()) && a.get(*k) != Some(*v))
         .map(|(k, v)| {
             let got = a.get(k).map_or("(missing)".to_string(), |x| x.to_string());
             format!("{}.{k}: checkpoint {got}, config {v}", C::SECTION)

@@ -4,7 +4,7 @@
 //!
 //! [`InferenceUnet::new`] copies the weights out of the burn module once, pre-arranged for
 //! the matrix products: a convolution's weight `[C_out, C_in, k]` becomes `[k·C_in, C_out]`
-//! with rows ordered `(tap, channel)`, stored as contiguous panels of 16 output channels
+//! with rows ordered `(tap, channel)`, stored as contiguous panels of 16 output channels (64 with AVX-512)
 //! (`Panels`). Activations are channel-last sequences with zero rows
 //! around each sample (`Seq`), so the receptive field of every output position is one
 //! contiguous slice of the buffer and a convolution is a single matrix product whose
@@ -47,11 +47,20 @@ fn values<const D: usize>(t: Tensor<D>, what: &str) -> Result<Vec<f32>> {
         .map_err(|e| Error::Data(format!("reading the U-Net's {what}: {e:?}")))
 }
 
-/// Columns per weight panel: two AVX2 vectors, the row block of gemm's f32 kernel.
-const PANEL: usize = 16;
+/// Columns per weight panel: 16 (two AVX2 vectors, the row block of gemm's f32 kernel), or
+/// 64 when gemm has its AVX-512 kernels (feature `x86-v4`) and the CPU runs them. Measured
+/// on the product sequence of one quick-preset step (idle machine): 1.19 ms at 16 columns
+/// with either kernel set, 1.01 ms at 64 with AVX-512; AVX2 at 64 columns took 1.52 ms.
+fn panel_width() -> usize {
+    #[cfg(all(feature = "x86-v4", target_arch = "x86_64"))]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        return 64;
+    }
+    16
+}
 
-/// A weight matrix `[depth, n]` as column panels of [`PANEL`] columns, each panel
-/// `[depth, PANEL]` contiguous (the last one zero-padded). The product kernel walks a
+/// A weight matrix `[depth, n]` as column panels of `width` columns, each panel
+/// `[depth, width]` contiguous (the last one zero-padded). The product kernel walks a
 /// panel as one forward stream; on the row-major matrix it read `depth` rows `4·n` bytes
 /// apart, a page each at the paper's widths.
 #[derive(Debug)]
@@ -59,18 +68,25 @@ struct Panels {
     data: Vec<f32>,
     depth: usize,
     n: usize,
+    width: usize,
 }
 
 impl Panels {
     /// From the row-major `w [depth, n]`.
     fn new(w: &[f32], depth: usize, n: usize) -> Self {
-        let mut data = vec![0.0; n.div_ceil(PANEL) * depth * PANEL];
+        let width = panel_width();
+        let mut data = vec![0.0; n.div_ceil(width) * depth * width];
         for (q, row) in w.chunks_exact(n).enumerate() {
             for (o, &v) in row.iter().enumerate() {
-                data[(o / PANEL * depth + q) * PANEL + o % PANEL] = v;
+                data[(o / width * depth + q) * width + o % width] = v;
             }
         }
-        Self { data, depth, n }
+        Self {
+            data,
+            depth,
+            n,
+            width,
+        }
     }
 }
 
@@ -86,17 +102,17 @@ fn matmul_rows(
     out: &mut [f32],
     accumulate: bool,
 ) {
-    let (depth, n) = (w.depth, w.n);
+    let (depth, n, width) = (w.depth, w.n, w.width);
     if rows == 0 || n == 0 {
         return;
     }
     assert!(depth > 0 && start + (rows - 1) * step + depth <= lhs.len());
-    assert_eq!(w.data.len(), n.div_ceil(PANEL) * depth * PANEL);
+    assert_eq!(w.data.len(), n.div_ceil(width) * depth * width);
     assert!(out.len() >= rows * n);
-    for (p, panel) in w.data.chunks_exact(depth * PANEL).enumerate() {
-        let cols = PANEL.min(n - p * PANEL);
+    for (p, panel) in w.data.chunks_exact(depth * width).enumerate() {
+        let cols = width.min(n - p * width);
         // SAFETY: the asserts above keep every element gemm reads (the `lhs` windows, this
-        // panel) and writes (`out` rows `< rows`, columns `p·PANEL .. p·PANEL + cols`)
+        // panel) and writes (`out` rows `< rows`, columns `p·width .. p·width + cols`)
         // inside the slices; `out` does not alias the inputs. gemm's view is transposed:
         // `out^T [cols, rows] = panel^T · windows^T`.
         unsafe {
@@ -104,12 +120,12 @@ fn matmul_rows(
                 cols,
                 rows,
                 depth,
-                out.as_mut_ptr().add(p * PANEL),
+                out.as_mut_ptr().add(p * width),
                 n as isize,
                 1,
                 accumulate,
                 panel.as_ptr(),
-                PANEL as isize,
+                width as isize,
                 1,
                 lhs.as_ptr().add(start),
                 step as isize,

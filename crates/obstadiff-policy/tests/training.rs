@@ -122,6 +122,17 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
     let h = DEMOS.history(0, policy.n_obs_steps);
     assert_eq!(a.predict(&h).unwrap(), b.predict(&h).unwrap());
 
+    // The DDIM step count is a sampling setting: a checkpoint loads with another one and
+    // samples with it, as `set_inference_steps` does.
+    let fewer = PolicyConfig {
+        num_inference_steps: policy.num_inference_steps / 2,
+        ..policy.clone()
+    };
+    let mut c = DiffusionPolicy::load(&report.last_checkpoint, Some(&fewer)).unwrap();
+    a.set_inference_steps(fewer.num_inference_steps).unwrap();
+    a.reseed(policy.seed);
+    assert_eq!(a.predict(&h).unwrap(), c.predict(&h).unwrap());
+
     let other = PolicyConfig {
         down_dims: vec![32, 64],
         ..policy.clone()
