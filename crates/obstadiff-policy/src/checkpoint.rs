@@ -41,8 +41,9 @@ pub trait CheckpointKind: Clone + Debug + PartialEq + Serialize + DeserializeOwn
     const KEYS: [&'static str; 3];
     /// Added to "metadata lacks KEY" when a key is missing.
     const MISSING_HINT: &'static str;
-    /// Config keys the weights do not depend on (sampling settings): a checkpoint loads
-    /// whatever they are, and the caller applies the expected values.
+    /// Config keys of sampling and execution that the network's shape and weights do not
+    /// depend on: a checkpoint loads whatever they are, and the caller applies the expected
+    /// values (an evaluation with more DDIM steps or a shorter executed slice).
     const INFERENCE_KEYS: &'static [&'static str] = &[];
 
     fn validate_config(&self) -> Result<()>;
@@ -62,7 +63,7 @@ impl CheckpointKind for PolicyConfig {
         "obstadiff.normalizer",
     ];
     const MISSING_HINT: &'static str = "";
-    const INFERENCE_KEYS: &'static [&'static str] = &["num_inference_steps"];
+    const INFERENCE_KEYS: &'static [&'static str] = &["num_inference_steps", "n_action_steps"];
 
     fn validate_config(&self) -> Result<()> {
         self.validate()

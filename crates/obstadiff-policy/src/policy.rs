@@ -62,14 +62,16 @@ impl DiffusionPolicy {
     }
 
     /// Loads a checkpoint on the flex CPU device; with `expected`, a config that differs from
-    /// the checkpoint's is an error naming the differing keys, except the DDIM step count,
-    /// which the weights do not depend on: the policy then samples with `expected`'s.
+    /// the checkpoint's is an error naming the differing keys, except the DDIM step count
+    /// and the executed slice, which the weights do not depend on: the policy then takes
+    /// `expected`'s.
     pub fn load(path: &Path, expected: Option<&PolicyConfig>) -> Result<Self> {
         let mut policy = Self::from_trained(Trained::load(path, expected)?)?;
-        if let Some(e) = expected
-            && e.num_inference_steps != policy.config.num_inference_steps
-        {
-            policy.set_inference_steps(e.num_inference_steps)?;
+        if let Some(e) = expected {
+            if e.num_inference_steps != policy.config.num_inference_steps {
+                policy.set_inference_steps(e.num_inference_steps)?;
+            }
+            policy.config.n_action_steps = e.n_action_steps;
         }
         Ok(policy)
     }

@@ -122,13 +122,15 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
     let h = DEMOS.history(0, policy.n_obs_steps);
     assert_eq!(a.predict(&h).unwrap(), b.predict(&h).unwrap());
 
-    // The DDIM step count is a sampling setting: a checkpoint loads with another one and
-    // samples with it, as `set_inference_steps` does.
+    // The DDIM step count and the executed slice are sampling settings: a checkpoint loads
+    // with others and samples with them, as `set_inference_steps` does.
     let fewer = PolicyConfig {
         num_inference_steps: policy.num_inference_steps / 2,
+        n_action_steps: 1,
         ..policy.clone()
     };
     let mut c = DiffusionPolicy::load(&report.last_checkpoint, Some(&fewer)).unwrap();
+    assert_eq!(c.config(), &fewer);
     a.set_inference_steps(fewer.num_inference_steps).unwrap();
     a.reseed(policy.seed);
     assert_eq!(a.predict(&h).unwrap(), c.predict(&h).unwrap());
