@@ -37,6 +37,7 @@
 //! here run on `Device::flex()`.
 
 pub mod act;
+pub mod batch_grads;
 pub mod checkpoint;
 pub mod config;
 pub mod data;

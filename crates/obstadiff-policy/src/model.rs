@@ -30,6 +30,26 @@ pub struct Batch {
     pub timesteps: Vec<usize>,
 }
 
+impl Batch {
+    /// The samples `range` of the batch, in order.
+    pub fn samples(&self, range: std::ops::Range<usize>) -> Batch {
+        let n = self.size.max(1);
+        let rows = |v: &[f32]| {
+            let per = v.len() / n;
+            v[range.start * per..range.end * per].to_vec()
+        };
+        Batch {
+            size: range.len(),
+            tobs: rows(&self.tobs),
+            poses: rows(&self.poses),
+            actions: rows(&self.actions),
+            noisy_actions: rows(&self.noisy_actions),
+            noise: rows(&self.noise),
+            timesteps: self.timesteps[range].to_vec(),
+        }
+    }
+}
+
 /// Encoder + U-Net.
 #[derive(Module, Debug)]
 pub struct DiffusionModel {

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamWConfig, ModuleOptimizer};
 use burn::tensor::Device;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec};
 use rand::{RngExt, SeedableRng};
@@ -13,6 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::Result;
+use crate::batch_grads::batch_gradients;
 use crate::config::{POSE_DIM, PolicyConfig, TrainConfig};
 use crate::data::TrainingSet;
 use crate::ema::{Ema, EmaConfig};
@@ -228,22 +229,11 @@ impl TrainStepBench {
             .model
             .take()
             .ok_or_else(|| crate::Error::Data("a previous step failed".into()))?;
-        let loss = model.loss(
-            &batch,
-            &self.config,
-            &self.device,
-            crate::resnet::Crop::Center,
-        )?;
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let (grads, loss) = batch_gradients(&model, &batch, &self.config, &self.device, None)?;
         let model = self.optim.step(self.lr, model, grads);
         self.ema.update(&model);
         self.model = Some(model);
-        let v: Vec<f32> = loss
-            .inner()
-            .into_data()
-            .try_to_vec::<f32>()
-            .map_err(|e| crate::Error::Data(format!("reading the loss: {e:?}")))?;
-        Ok(v.first().copied().unwrap_or(f32::NAN))
+        Ok(loss as f32)
     }
 }
 

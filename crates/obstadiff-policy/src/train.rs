@@ -9,9 +9,10 @@
 //! computed with the EMA weights (the ones saved and deployed) and a fixed noise seed, so
 //! epochs compare on the same noise; `best` is the lowest validation loss (or the lowest
 //! training loss when there is no validation episode). The DP baselines' random crops come
-//! from a second ChaCha8 generator seeded with `(seed, epoch)`, so the batch order and
-//! diffusion noise are those of the ObstaDiff run with the same seed; validation uses the
-//! centre crop.
+//! from a second ChaCha8 generator seeded with `(seed, epoch)` (one draw of it seeds each
+//! part of a batch, [`crate::batch_grads`]), so the batch order and diffusion noise are those
+//! of the ObstaDiff run with the same seed; validation uses the centre crop. Each batch's
+//! gradients are computed in two parts on two threads (same gradients as one pass).
 //!
 //! Files in `out_dir`: `last.safetensors`, `best.safetensors`, `resume.bin` (training and
 //! EMA weights, optimiser state and counters, for `resume`), `train_log.csv`, `config.toml`
@@ -21,7 +22,7 @@
 
 use std::path::{Path, PathBuf};
 
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::AdamWConfig;
 use burn::tensor::{Bytes, Device};
 use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
@@ -30,6 +31,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
+use crate::batch_grads::batch_gradients;
 use crate::checkpoint::{CheckpointMeta, save_checkpoint};
 use crate::config::{POSE_DIM, PolicyConfig, TrainConfig};
 use crate::data::TrainingSet;
@@ -335,13 +337,12 @@ pub fn train(
         let mut lr = cosine_lr(train.lr, step, train.warmup_steps, total_steps);
         for chunk in order.chunks(train.batch_size) {
             let batch = batcher.batch(&train_sampler, chunk, &mut rng);
-            let loss = model.loss(&batch, policy, &ad, Crop::Random(&mut crop_rng))?;
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            let (grads, loss) = batch_gradients(&model, &batch, policy, &ad, Some(&mut crop_rng))?;
             lr = cosine_lr(train.lr, step, train.warmup_steps, total_steps);
             model = optim.step(lr, model, grads);
             ema.update(&model);
             step += 1;
-            meter.add(scalar(loss.inner())?, chunk.len(), lr);
+            meter.add(loss, chunk.len(), lr);
         }
         let (train_loss, samples_per_s) = meter.finish()?;
         let val_loss = if val_sampler.is_empty() {
