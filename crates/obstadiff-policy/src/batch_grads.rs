@@ -42,11 +42,10 @@ pub fn batch_gradients(
         None => vec![None; parts],
     };
     let bounds: Vec<_> = (0..=parts).map(|i| i * batch.size / parts).collect();
-    let part = |i: usize, rng: Option<ChaCha8Rng>| -> Result<(GradientsParams, f64)> {
+    let part = |i: usize, mut rng: Option<ChaCha8Rng>| -> Result<(GradientsParams, f64)> {
         let sub = batch.samples(bounds[i]..bounds[i + 1]);
         let weight = sub.size as f64 / batch.size as f64;
         let fork = model.clone().fork(device);
-        let mut rng = rng;
         let crop = match rng.as_mut() {
             Some(r) => Crop::Random(r),
             None => Crop::Center,
@@ -73,21 +72,19 @@ pub fn batch_gradients(
             })
             .collect()
     });
-    let mut total: Option<(GradientsParams, f64)> = None;
+    let mut results = results.into_iter();
+    let (mut sum, mut loss) = results
+        .next()
+        .ok_or_else(|| Error::Data("an empty batch".into()))??;
     for r in results {
-        let (grads, loss) = r?;
-        total = Some(match total {
-            None => (grads, loss),
-            Some((mut sum, l)) => {
-                model.visit(&mut AddGrads {
-                    into: &mut sum,
-                    from: grads,
-                });
-                (sum, l + loss)
-            }
+        let (grads, part_loss) = r?;
+        model.visit(&mut AddGrads {
+            into: &mut sum,
+            from: grads,
         });
+        loss += part_loss;
     }
-    total.ok_or_else(|| Error::Data("an empty batch".into()))
+    Ok((sum, loss))
 }
 
 /// Adds the gradients of `from` to those of `into`, parameter by parameter.
