@@ -12,10 +12,11 @@
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, PaddingConfig2d};
-use burn::tensor::activation::{relu, softmax};
+use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::config::POSE_DIM;
+use crate::fused::{Activation, ChannelAxis, group_norm_act};
 
 /// Channels per GroupNorm group in the encoder.
 pub const GROUP_SIZE: usize = 16;
@@ -41,7 +42,12 @@ impl ConvBlock2d {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        relu(self.norm.forward(self.conv.forward(x)))
+        group_norm_act(
+            &self.norm,
+            self.conv.forward(x),
+            ChannelAxis::First,
+            Activation::Relu,
+        )
     }
 }
 

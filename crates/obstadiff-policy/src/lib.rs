@@ -45,6 +45,7 @@ pub mod ema;
 pub mod encoder;
 mod epochs;
 pub mod error;
+pub mod fused;
 pub mod model;
 pub mod normalizer;
 pub mod open_loop;

@@ -50,6 +50,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::POSE_DIM;
 use crate::encoder::StructuredObsEncoder;
+use crate::fused::{Activation, ChannelAxis, group_norm_act};
 use crate::{Error, Result};
 
 /// Channels per GroupNorm group (DP's `replace_bn_with_gn`: `num_groups = C // 16`).
@@ -115,6 +116,11 @@ fn norm(channels: usize, device: &Device) -> GroupNorm {
     GroupNormConfig::new((channels / GN_GROUP_SIZE).max(1), channels).init(device)
 }
 
+/// `act(norm(x))` on a convolution's `[N, C, H, W]` output, fused on flex.
+fn norm_act(norm: &GroupNorm, x: Tensor<4>, act: Activation) -> Tensor<4> {
+    group_norm_act(norm, x, ChannelAxis::First, act)
+}
+
 /// The 1×1 strided projection of a block's shortcut.
 #[derive(Module, Debug)]
 pub struct Downsample {
@@ -149,11 +155,11 @@ impl BasicBlock {
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let identity = match &self.downsample {
-            Some(d) => d.norm.forward(d.conv.forward(x.clone())),
+            Some(d) => norm_act(&d.norm, d.conv.forward(x.clone()), Activation::Identity),
             None => x.clone(),
         };
-        let y = relu(self.bn1.forward(self.conv1.forward(x)));
-        let y = self.bn2.forward(self.conv2.forward(y));
+        let y = norm_act(&self.bn1, self.conv1.forward(x), Activation::Relu);
+        let y = norm_act(&self.bn2, self.conv2.forward(y), Activation::Identity);
         relu(y + identity)
     }
 }
@@ -202,7 +208,7 @@ impl Resnet18 {
 
     /// `[N, C, H, W] → [N, 8·base, ⌈H/32⌉, ⌈W/32⌉]`, the `layer4` feature map (ACT's tokens).
     pub fn feature_map(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = relu(self.bn1.forward(self.conv1.forward(x)));
+        let x = norm_act(&self.bn1, self.conv1.forward(x), Activation::Relu);
         let x = self.maxpool.forward(x);
         [&self.layer1, &self.layer2, &self.layer3, &self.layer4]
             .into_iter()

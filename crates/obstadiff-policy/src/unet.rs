@@ -12,10 +12,10 @@
 //! This burn module is what trains and what checkpoints store; inference runs the same
 //! arithmetic in plain Rust ([`crate::unet_infer`], built from this module's weights).
 
+use crate::fused::{Activation, ChannelAxis, group_norm_act, mish};
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
-use burn::tensor::activation::mish;
 use burn::tensor::{Device, Tensor, TensorData};
 
 /// U-Net architecture.
@@ -76,7 +76,7 @@ fn channel_first<F: FnOnce(Tensor<3>) -> Tensor<3>>(x: Tensor<3>, f: F) -> Tenso
 
 /// burn's `GroupNorm` (same statistics: biased variance over the group's channels and all
 /// steps, then `γ·x̂ + β`) on a channel-last sequence `x [B, T, C]`.
-pub fn group_norm(norm: &GroupNorm, x: Tensor<3>) -> Tensor<3> {
+pub fn group_norm_last(norm: &GroupNorm, x: Tensor<3>) -> Tensor<3> {
     let [b, t, c] = x.dims();
     let g = norm.num_groups;
     let x = x.reshape([b, t, g, c / g]);
@@ -114,7 +114,12 @@ impl Conv1dBlock {
 
     /// `[B, T, C_in] → [B, T, C_out]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        mish(group_norm(&self.norm, conv1d_same(&self.conv, x)))
+        group_norm_act(
+            &self.norm,
+            conv1d_same(&self.conv, x),
+            ChannelAxis::Last,
+            Activation::Mish,
+        )
     }
 }
 
@@ -393,7 +398,7 @@ mod tests {
         norm.beta = norm.beta.map(|b| b.map(|b| b.add_scalar(-0.25)));
         let x = normal([3, 8, 5], &device).mul_scalar(3.0).add_scalar(1.0);
         let want = norm.forward(x.clone());
-        let got = group_norm(&norm, x.swap_dims(1, 2)).swap_dims(1, 2);
+        let got = group_norm_last(&norm, x.swap_dims(1, 2)).swap_dims(1, 2);
         assert!(max_diff(want, got) < 1e-5);
     }
 

@@ -1,0 +1,547 @@
+//! Fused kernels for training on the flex backend, through burn's backend extension
+//! (`#[backend_extension]`) with handwritten backwards for `Autodiff`: Mish, and GroupNorm
+//! followed by ReLU or Mish ([`group_norm_act`], the encoders' and the U-Net's blocks).
+//!
+//! burn's `activation::mish` is composed of nine tensor ops (softplus with its overflow
+//! mask, `exp`, `log1p`, `tanh`, the product), each one pass over the tensor in the forward
+//! and one or more in the backward, with scalar `expf`/`log1pf`/`tanhf` calls. In a profile of
+//! quick-preset training (`perf record` on `obstadiff train`, 18 Dec) those libm calls were
+//! 8 % of the samples, besides the element-wise passes. [`mish`] here is one pass forward
+//! (one exponential per element) and one backward, the derivative recomputed from the saved
+//! input. burn's `GroupNorm` is eleven ops (reshapes, two means, the centring, the square,
+//! the square root, the division, the affine), each with its backward; [`group_norm_act`]
+//! is one kernel forward and one backward ([`group_norm`]). Devices other than flex, dtypes
+//! other than `f32` and GroupNorms without affine parameters take burn's composition, so
+//! the GPU features keep working.
+
+mod group_norm;
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind, unary};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{
+    Autodiff, AutodiffBackend, Backend, Dispatch, Flex, TensorMetadata, backend_extension,
+};
+use burn::nn::GroupNorm;
+use burn::tensor::{Bytes, DType, Device, Tensor, activation};
+use burn_flex::{FlexTensor, Layout};
+
+use group_norm::Geometry;
+
+/// The activation after a fused GroupNorm.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    /// None: the GroupNorm alone.
+    Identity,
+    Relu,
+    Mish,
+}
+
+/// Where a GroupNorm input keeps its channels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChannelAxis {
+    /// `[N, C, S…]`, burn's convolution layout (the image encoders).
+    First,
+    /// `[N, S, C]`, the U-Net's channel-last sequences.
+    Last,
+}
+
+/// What a fused GroupNorm computes besides its tensors.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroupNormSpec {
+    pub groups: usize,
+    pub epsilon: f64,
+    pub axis: ChannelAxis,
+    pub act: Activation,
+}
+
+/// Mish and its derivative as backend primitives (flex kernels, autodiff backward).
+#[backend_extension(Flex, Autodiff)]
+pub trait FusedOps: Backend {
+    /// `x·tanh(ln(1 + eˣ))` element-wise.
+    fn mish(x: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// `grad · mish'(x)` element-wise, `mish'(x) = t + x·(1 − t²)·σ(x)` with
+    /// `t = tanh(ln(1 + eˣ))`: the gradient of the loss with respect to `x`. The default
+    /// composes differentiable primitives (autodiff uses it only for second derivatives).
+    fn mish_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        let t = Self::float_tanh(Self::float_log1p(Self::float_exp(x.clone())));
+        let sech2 = Self::float_neg(Self::float_sub_scalar(
+            Self::float_mul(t.clone(), t.clone()),
+            1.0.into(),
+        ));
+        let sigmoid = Self::sigmoid(x.clone());
+        let slope = Self::float_add(t, Self::float_mul(Self::float_mul(x, sech2), sigmoid));
+        Self::float_mul(grad, slope)
+    }
+    /// `act(GroupNorm(x))` with the affine `γ`, `β` (`[C]`).
+    fn group_norm_act(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        spec: GroupNormSpec,
+    ) -> FloatTensor<Self>;
+    /// The gradients `(dx, dγ, dβ)` of [`FusedOps::group_norm_act`] for the output
+    /// gradient `grad`.
+    fn group_norm_act_backward(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        spec: GroupNormSpec,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+}
+
+/// Above this input Mish equals `x` (and its slope 1) to `f32` precision; it also keeps
+/// `e^x` finite.
+const LINEAR_ABOVE: f32 = 20.0;
+
+/// Mish with one exponential: `tanh(ln(1 + u)) = n/(n + 2)` for `n = u(u + 2)`, `u = eˣ`.
+pub(crate) fn mish_f32(x: f32) -> f32 {
+    if x > LINEAR_ABOVE {
+        return x;
+    }
+    let u = x.exp();
+    let n = u * (u + 2.0);
+    x * n / (n + 2.0)
+}
+
+/// `d/dx [x·tanh(sp(x))] = t + x·(1 − t²)·σ(x)` with `t = tanh(sp(x))`, `σ(x) = u/(1 + u)`.
+fn mish_slope_f32(x: f32) -> f32 {
+    if x > LINEAR_ABOVE {
+        return 1.0;
+    }
+    let u = x.exp();
+    let n = u * (u + 2.0);
+    let t = n / (n + 2.0);
+    t + x * (1.0 - t * t) * u / (1.0 + u)
+}
+
+fn mish_f64(x: f64) -> f64 {
+    x * x.exp().ln_1p().tanh()
+}
+
+fn mish_slope_f64(x: f64) -> f64 {
+    let t = x.exp().ln_1p().tanh();
+    let sigmoid = 1.0 / (1.0 + (-x).exp());
+    t + x * (1.0 - t * t) * sigmoid
+}
+
+impl FusedOps for Flex {
+    fn mish(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        burn_flex::ops::unary::unary_op(x, mish_f32, mish_f64)
+    }
+
+    fn mish_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        burn_flex::ops::binary::binary_op(
+            x,
+            grad,
+            |x, g| g * mish_slope_f32(x),
+            |x, g| g * mish_slope_f64(x),
+            None,
+        )
+    }
+
+    fn group_norm_act(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        spec: GroupNormSpec,
+    ) -> FloatTensor<Self> {
+        let shape = x.shape();
+        let geo = Geometry::of(&shape, spec.axis);
+        let (x, gamma, beta) = (contiguous(x), contiguous(gamma), contiguous(beta));
+        let y = group_norm::forward(values(&x), values(&gamma), values(&beta), geo, spec);
+        FlexTensor::new(Bytes::from_elems(y), Layout::contiguous(shape), DType::F32)
+    }
+
+    fn group_norm_act_backward(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        spec: GroupNormSpec,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let (shape, param_shape) = (x.shape(), gamma.shape());
+        let geo = Geometry::of(&shape, spec.axis);
+        let (x, gamma, beta, grad) = (
+            contiguous(x),
+            contiguous(gamma),
+            contiguous(beta),
+            contiguous(grad),
+        );
+        let (dx, dgamma, dbeta) = group_norm::backward(
+            values(&x),
+            values(&gamma),
+            values(&beta),
+            values(&grad),
+            geo,
+            spec,
+        );
+        let tensor = |v: Vec<f32>, shape| {
+            FlexTensor::new(Bytes::from_elems(v), Layout::contiguous(shape), DType::F32)
+        };
+        (
+            tensor(dx, shape),
+            tensor(dgamma, param_shape.clone()),
+            tensor(dbeta, param_shape),
+        )
+    }
+}
+
+/// A contiguous tensor starting at its storage's first element.
+fn contiguous(t: FlexTensor) -> FlexTensor {
+    if t.is_contiguous() && t.layout().start_offset() == 0 {
+        t
+    } else {
+        t.to_contiguous()
+    }
+}
+
+/// The `f32` elements of a tensor made by [`contiguous`].
+fn values(t: &FlexTensor) -> &[f32] {
+    &t.storage::<f32>()[..t.layout().num_elements()]
+}
+
+impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
+    fn mish(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct Mish;
+
+        impl<B: Backend + FusedOps> Backward<B, 1> for Mish {
+            /// The input, from which the backward recomputes the slope.
+            type State = FloatTensor<B>;
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 1>,
+                grads: &mut Gradients,
+                _checkpointer: &mut Checkpointer,
+            ) {
+                let input = ops.state;
+                unary::<B, _>(ops.parents, ops.node, grads, |grad| {
+                    B::mish_backward(input, grad)
+                });
+            }
+        }
+
+        match Mish.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let input = x.into_primitive();
+                let out = B::mish(input.clone());
+                prep.finish(input, out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::mish(x.into_primitive())),
+        }
+    }
+
+    fn group_norm_act(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        spec: GroupNormSpec,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct GroupNormAct;
+
+        impl<B: Backend + FusedOps> Backward<B, 3> for GroupNormAct {
+            /// The inputs `x`, `γ`, `β`, from which the backward recomputes the statistics.
+            type State = (
+                FloatTensor<B>,
+                FloatTensor<B>,
+                FloatTensor<B>,
+                GroupNormSpec,
+            );
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                _checkpointer: &mut Checkpointer,
+            ) {
+                let (x, gamma, beta, spec) = ops.state;
+                let grad = grads.consume::<B>(&ops.node);
+                let (dx, dgamma, dbeta) = B::group_norm_act_backward(x, gamma, beta, grad, spec);
+                let [px, pgamma, pbeta] = ops.parents;
+                for (parent, g) in [(px, dx), (pgamma, dgamma), (pbeta, dbeta)] {
+                    if let Some(node) = parent {
+                        grads.register::<B>(node.id, g);
+                    }
+                }
+            }
+        }
+
+        let nodes = [x.node(), gamma.node(), beta.node()];
+        let (x, gamma, beta) = (
+            x.into_primitive(),
+            gamma.into_primitive(),
+            beta.into_primitive(),
+        );
+        match GroupNormAct.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let out = B::group_norm_act(x.clone(), gamma.clone(), beta.clone(), spec);
+                prep.finish((x, gamma, beta, spec), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::group_norm_act(x, gamma, beta, spec)),
+        }
+    }
+
+    /// The inner backend's gradients as constants: not differentiable a second time
+    /// (nothing here needs second derivatives).
+    fn group_norm_act_backward(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        spec: GroupNormSpec,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let (dx, dgamma, dbeta) = B::group_norm_act_backward(
+            x.into_primitive(),
+            gamma.into_primitive(),
+            beta.into_primitive(),
+            grad.into_primitive(),
+            spec,
+        );
+        (
+            Self::from_inner(dx),
+            Self::from_inner(dgamma),
+            Self::from_inner(dbeta),
+        )
+    }
+}
+
+/// Whether the fused kernels can run on `x`: an `f32` tensor on flex (with or without
+/// autodiff).
+fn fusable<const D: usize>(x: &Tensor<D>) -> bool {
+    x.dtype() == DType::F32 && x.device() == Device::flex()
+}
+
+/// `act(norm(x))` for a GroupNorm over channel axis `axis`: one fused kernel on flex, burn's
+/// composition elsewhere (and for a GroupNorm without affine parameters).
+pub fn group_norm_act<const D: usize>(
+    norm: &GroupNorm,
+    x: Tensor<D>,
+    axis: ChannelAxis,
+    act: Activation,
+) -> Tensor<D> {
+    match (&norm.gamma, &norm.beta) {
+        (Some(gamma), Some(beta)) if fusable(&x) => {
+            let spec = GroupNormSpec {
+                groups: norm.num_groups,
+                epsilon: norm.epsilon,
+                axis,
+                act,
+            };
+            Tensor::from_dispatch(<Dispatch as FusedOps>::group_norm_act(
+                x.into_dispatch(),
+                gamma.val().into_dispatch(),
+                beta.val().into_dispatch(),
+                spec,
+            ))
+        }
+        _ => {
+            let normed = match axis {
+                ChannelAxis::First => norm.forward(x),
+                ChannelAxis::Last => {
+                    let dims = x.dims();
+                    let positions = dims[1..D - 1].iter().product::<usize>();
+                    let seq = x.reshape([dims[0], positions, dims[D - 1]]);
+                    crate::unet::group_norm_last(norm, seq).reshape(dims)
+                }
+            };
+            match act {
+                Activation::Identity => normed,
+                Activation::Relu => activation::relu(normed),
+                Activation::Mish => activation::mish(normed),
+            }
+        }
+    }
+}
+
+/// Mish, `x·tanh(ln(1 + eˣ))`: the fused kernel on flex `f32` tensors (with or without
+/// autodiff), burn's composition elsewhere.
+pub fn mish<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if fusable(&x) {
+        Tensor::from_dispatch(<Dispatch as FusedOps>::mish(x.into_dispatch()))
+    } else {
+        activation::mish(x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::module::Param;
+    use burn::nn::GroupNormConfig;
+    use burn::tensor::{Distribution, TensorData, Tolerance};
+
+    /// Inputs across the range: the saturated tails, zero and the `LINEAR_ABOVE` switch.
+    fn inputs(device: &Device) -> Tensor<2> {
+        let wide = Tensor::<2>::random([8, 40], Distribution::Uniform(-30.0, 30.0), device);
+        let edges = Tensor::<2>::from_floats(
+            [[
+                -90.0, -20.0, -1.0, -1e-3, 0.0, 1e-3, 1.0, 19.99, 20.0, 20.01, 25.0, 90.0,
+            ]],
+            device,
+        )
+        .repeat_dim(0, 8);
+        Tensor::cat(vec![wide, edges], 1)
+    }
+
+    #[test]
+    fn fused_mish_matches_burns_composition() {
+        let device = Device::flex();
+        device.seed(3);
+        let x = inputs(&device);
+        let fused = mish(x.clone()).into_data();
+        let reference = activation::mish(x).into_data();
+        fused.assert_approx_eq::<f32>(&reference, Tolerance::absolute(1e-5));
+    }
+
+    #[test]
+    fn fused_mish_gradient_matches_burns_composition() {
+        let device = Device::flex().autodiff();
+        device.seed(4);
+        let x = inputs(&device);
+        let weights = Tensor::<2>::random(x.dims(), Distribution::Normal(0.0, 1.0), &device);
+        let grad_of = |f: &dyn Fn(Tensor<2>) -> Tensor<2>| -> TensorData {
+            let x = x.clone().detach().require_grad();
+            let loss = (f(x.clone()) * weights.clone()).sum();
+            let grads = loss.backward();
+            x.grad(&grads).expect("x is tracked").into_data()
+        };
+        let fused = grad_of(&|x| mish(x));
+        let reference = grad_of(&|x| activation::mish(x));
+        let values = fused.try_to_vec::<f32>().expect("f32 gradient");
+        assert!(values.iter().all(|v| v.is_finite()), "{values:?}");
+        fused.assert_approx_eq::<f32>(&reference, Tolerance::absolute(1e-4));
+    }
+
+    #[test]
+    fn the_default_backward_matches_the_flex_kernel() {
+        let device = Device::flex();
+        device.seed(5);
+        let x = inputs(&device).clamp(-30.0, 30.0);
+        let grad = Tensor::<2>::random(x.dims(), Distribution::Normal(0.0, 1.0), &device);
+        let kernel = <Dispatch as FusedOps>::mish_backward(
+            x.clone().into_dispatch(),
+            grad.clone().into_dispatch(),
+        );
+        let autodiff = Device::flex().autodiff();
+        let on_autodiff = |t: Tensor<2>| Tensor::<2>::from_data(t.into_data(), &autodiff);
+        let composed = <Dispatch as FusedOps>::mish_backward(
+            on_autodiff(x).into_dispatch(),
+            on_autodiff(grad).into_dispatch(),
+        );
+        Tensor::<2>::from_dispatch(kernel)
+            .into_data()
+            .assert_approx_eq::<f32>(
+                &Tensor::<2>::from_dispatch(composed).into_data(),
+                Tolerance::absolute(1e-4),
+            );
+    }
+
+    /// A GroupNorm with random `γ`, `β` (tracked when `device` is an autodiff device).
+    fn random_norm(groups: usize, channels: usize, device: &Device) -> GroupNorm {
+        let mut norm = GroupNormConfig::new(groups, channels).init(device);
+        let param = |mean| {
+            let t = Tensor::<1>::random([channels], Distribution::Normal(mean, 0.5), device);
+            Some(Param::from_tensor(t))
+        };
+        norm.gamma = param(1.0);
+        norm.beta = param(0.0);
+        norm
+    }
+
+    /// burn's composition, the reference for the fused kernel.
+    fn composed<const D: usize>(
+        norm: &GroupNorm,
+        x: Tensor<D>,
+        axis: ChannelAxis,
+        act: Activation,
+    ) -> Tensor<D> {
+        let normed = match axis {
+            ChannelAxis::First => norm.forward(x),
+            ChannelAxis::Last => {
+                let dims = x.dims();
+                let seq = x.reshape([dims[0], dims[1..D - 1].iter().product(), dims[D - 1]]);
+                crate::unet::group_norm_last(norm, seq).reshape(dims)
+            }
+        };
+        match act {
+            Activation::Identity => normed,
+            Activation::Relu => activation::relu(normed),
+            Activation::Mish => activation::mish(normed),
+        }
+    }
+
+    const ACTS: [Activation; 3] = [Activation::Identity, Activation::Relu, Activation::Mish];
+
+    #[test]
+    fn fused_group_norm_matches_burns_composition() {
+        let device = Device::flex();
+        device.seed(6);
+        for act in ACTS {
+            // Channels first, [N, C, H, W], 2 groups of 4 channels; an offset mean and a
+            // large scale check the centring.
+            let x = Tensor::<4>::random([3, 8, 5, 6], Distribution::Normal(3.0, 4.0), &device);
+            let norm = random_norm(2, 8, &device);
+            let fused = group_norm_act(&norm, x.clone(), ChannelAxis::First, act);
+            let reference = composed(&norm, x, ChannelAxis::First, act);
+            fused
+                .into_data()
+                .assert_approx_eq::<f32>(&reference.into_data(), Tolerance::absolute(1e-4));
+            // Channels last, [B, T, C], 8 groups of 2 channels.
+            let x = Tensor::<3>::random([4, 16, 16], Distribution::Normal(-1.0, 2.0), &device);
+            let norm = random_norm(8, 16, &device);
+            let fused = group_norm_act(&norm, x.clone(), ChannelAxis::Last, act);
+            let reference = composed(&norm, x, ChannelAxis::Last, act);
+            fused
+                .into_data()
+                .assert_approx_eq::<f32>(&reference.into_data(), Tolerance::absolute(1e-4));
+        }
+    }
+
+    /// The gradients of `Σ w·f(x)` with respect to `x`, `γ` and `β`.
+    fn norm_grads<const D: usize>(
+        norm: &GroupNorm,
+        x: &Tensor<D>,
+        w: &Tensor<D>,
+        f: impl Fn(&GroupNorm, Tensor<D>) -> Tensor<D>,
+    ) -> [TensorData; 3] {
+        let x = x.clone().detach().require_grad();
+        let grads = (f(norm, x.clone()) * w.clone()).sum().backward();
+        let param_grad = |p: &Option<Param<Tensor<1>>>| {
+            let p = p.as_ref().expect("affine");
+            p.val()
+                .grad(&grads)
+                .expect("parameter is tracked")
+                .into_data()
+        };
+        [
+            x.grad(&grads).expect("x is tracked").into_data(),
+            param_grad(&norm.gamma),
+            param_grad(&norm.beta),
+        ]
+    }
+
+    #[test]
+    fn fused_group_norm_gradients_match_burns_composition() {
+        let device = Device::flex().autodiff();
+        device.seed(7);
+        for act in ACTS {
+            for axis in [ChannelAxis::First, ChannelAxis::Last] {
+                let x = Tensor::<3>::random([3, 12, 8], Distribution::Normal(0.5, 2.0), &device);
+                let w = Tensor::<3>::random([3, 12, 8], Distribution::Normal(0.0, 1.0), &device);
+                let channels = if axis == ChannelAxis::First { 12 } else { 8 };
+                let norm = random_norm(4, channels, &device);
+                let fused = norm_grads(&norm, &x, &w, |n, x| group_norm_act(n, x, axis, act));
+                let reference = norm_grads(&norm, &x, &w, |n, x| composed(n, x, axis, act));
+                for (got, want) in fused.iter().zip(&reference) {
+                    got.assert_approx_eq::<f32>(want, Tolerance::absolute(2e-4));
+                }
+            }
+        }
+    }
+}
