@@ -33,6 +33,10 @@
 //!   by the same [`train::train`] (1038-D condition at `T_o = 2`); [`act`] is ACT as LeRobot implements it
 //!   (post-norm, 4/4/1 layers, latent 32, `L1 + 10·KL`, AdamW 1e-5, no temporal ensembling).
 //!
+//! Training on flex runs Mish and GroupNorm → activation as fused kernels with handwritten
+//! backwards ([`fused`]); the same functions fall back to burn's composition on other
+//! devices.
+//!
 //! GPU backends (`cuda`, `wgpu` features) only add burn's devices; training and inference
 //! here run on `Device::flex()`.
 
