@@ -203,6 +203,17 @@ impl PolicyConfig {
     }
 }
 
+/// The learning-rate schedule after the linear warm-up, by diffusers' names
+/// (`get_scheduler`): Diffusion Policy's `cosine` decays to 0 over all epochs;
+/// `constant_with_warmup` holds the base rate.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrScheduler {
+    #[default]
+    Cosine,
+    ConstantWithWarmup,
+}
+
 /// Optimisation settings (Diffusion Policy's, App. A / REFERENCE-NOTES).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -215,8 +226,9 @@ pub struct TrainConfig {
     pub beta2: f64,
     /// AdamW epsilon, set explicitly (burn's default is 1e-5).
     pub adam_eps: f64,
-    /// Linear warm-up steps of the cosine schedule.
+    /// Linear warm-up steps of the learning-rate schedule.
     pub warmup_steps: usize,
+    pub lr_scheduler: LrScheduler,
     pub ema_power: f64,
     pub ema_inv_gamma: f64,
     pub ema_max_decay: f64,
@@ -242,6 +254,7 @@ impl Default for TrainConfig {
             beta2: 0.999,
             adam_eps: 1e-8,
             warmup_steps: 500,
+            lr_scheduler: LrScheduler::Cosine,
             ema_power: 0.75,
             ema_inv_gamma: 1.0,
             ema_max_decay: 0.9999,
@@ -270,6 +283,16 @@ impl TrainConfig {
             return bad("ema_max_decay must be in [0, 1] and ema_inv_gamma positive".into());
         }
         Ok(())
+    }
+
+    /// The learning rate at optimiser step `step` of `total`.
+    pub fn learning_rate(&self, step: usize, total: usize) -> f64 {
+        match self.lr_scheduler {
+            LrScheduler::Cosine => crate::train::cosine_lr(self.lr, step, self.warmup_steps, total),
+            LrScheduler::ConstantWithWarmup => {
+                self.lr * (step as f64 / self.warmup_steps.max(1) as f64).min(1.0)
+            }
+        }
     }
 }
 

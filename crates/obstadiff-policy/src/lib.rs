@@ -62,7 +62,7 @@ pub mod train;
 pub mod unet;
 pub mod unet_infer;
 
-pub use config::{EncoderKind, POSE_DIM, PolicyConfig, TrainConfig};
+pub use config::{EncoderKind, LrScheduler, POSE_DIM, PolicyConfig, TrainConfig};
 pub use data::TrainingSet;
 pub use error::{Error, Result};
 pub use policy::DiffusionPolicy;

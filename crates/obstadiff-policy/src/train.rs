@@ -334,11 +334,11 @@ pub fn train(
             train.seed.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ epoch as u64 ^ 0x6372_6f70,
         );
         let mut meter = EpochMeter::start("", epoch, train.epochs, steps_per_epoch, train.progress);
-        let mut lr = cosine_lr(train.lr, step, train.warmup_steps, total_steps);
+        let mut lr = train.learning_rate(step, total_steps);
         for chunk in order.chunks(train.batch_size) {
             let batch = batcher.batch(&train_sampler, chunk, &mut rng);
             let (grads, loss) = batch_gradients(&model, &batch, policy, &ad, Some(&mut crop_rng))?;
-            lr = cosine_lr(train.lr, step, train.warmup_steps, total_steps);
+            lr = train.learning_rate(step, total_steps);
             model = optim.step(lr, model, grads);
             ema.update(&model);
             step += 1;
@@ -420,5 +420,27 @@ mod tests {
         assert!((cosine_lr(1e-4, 250, 500, 10_000) - 5e-5).abs() < 1e-12);
         assert!((cosine_lr(1e-4, 500, 500, 10_000) - 1e-4).abs() < 1e-12);
         assert!(cosine_lr(1e-4, 10_000, 500, 10_000).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_configured_schedule_is_followed() {
+        let cosine: TrainConfig = toml::from_str("lr = 1e-3\nwarmup_steps = 100").unwrap();
+        assert_eq!(
+            cosine.learning_rate(50, 1000),
+            cosine_lr(1e-3, 50, 100, 1000)
+        );
+        assert_eq!(
+            cosine.learning_rate(700, 1000),
+            cosine_lr(1e-3, 700, 100, 1000)
+        );
+        let constant: TrainConfig = toml::from_str(
+            "lr = 1e-3\nwarmup_steps = 100\nlr_scheduler = \"constant_with_warmup\"",
+        )
+        .unwrap();
+        assert!((constant.learning_rate(50, 1000) - 5e-4).abs() < 1e-12);
+        for step in [100, 700, 1000] {
+            assert_eq!(constant.learning_rate(step, 1000), 1e-3);
+        }
+        assert!(toml::from_str::<TrainConfig>("lr_scheduler = \"linear\"").is_err());
     }
 }
