@@ -36,6 +36,7 @@ use burn::nn::{GroupNorm, Linear};
 use burn::tensor::Tensor;
 use gemm::Parallelism;
 
+use crate::fused::mish_f32;
 use crate::unet::{
     ConditionalResidualBlock1d, ConditionalUnet1d, Conv1dBlock, sinusoidal_embedding,
 };
@@ -139,17 +140,6 @@ fn matmul_rows(
             );
         }
     }
-}
-
-/// Mish, `x·tanh(ln(1 + eˣ))`, with one exponential: `tanh(ln(1 + u)) = n/(n + 2)` for
-/// `n = u(u + 2)`, `u = eˣ`; above 20 it equals `x` to f32 precision.
-fn mish(x: f32) -> f32 {
-    if x > 20.0 {
-        return x;
-    }
-    let u = x.exp();
-    let n = u * (u + 2.0);
-    x * n / (n + 2.0)
 }
 
 /// Reusable buffers: `zeros` hands out a recycled vector when there is one, so repeated
@@ -457,7 +447,7 @@ impl Norm {
             let inv = 1.0 / (var + self.eps).sqrt();
             for r in rows.chunks_exact_mut(c) {
                 for i in ch.clone() {
-                    r[i] = mish((r[i] - mean) * inv * self.gamma[i] + self.beta[i]);
+                    r[i] = mish_f32((r[i] - mean) * inv * self.gamma[i] + self.beta[i]);
                 }
             }
         }
@@ -703,9 +693,9 @@ impl InferenceUnet {
         let mut h = self
             .step_mlp1
             .forward(&sinusoidal_embedding(timesteps, d), n);
-        h.iter_mut().for_each(|v| *v = mish(*v));
+        h.iter_mut().for_each(|v| *v = mish_f32(*v));
         let mut s = self.step_mlp2.forward(&h, n);
-        s.iter_mut().for_each(|v| *v = mish(*v));
+        s.iter_mut().for_each(|v| *v = mish_f32(*v));
         let mut terms = vec![0.0; n * self.film_width];
         for blk in self.blocks() {
             let w = blk.film_bias.len();
@@ -730,7 +720,7 @@ impl InferenceUnet {
                 global.len()
             )));
         }
-        let m: Vec<f32> = global.iter().map(|&v| mish(v)).collect();
+        let m: Vec<f32> = global.iter().map(|&v| mish_f32(v)).collect();
         let mut terms = vec![0.0; batch * self.film_width];
         for blk in self.blocks() {
             let w = blk.film_bias.len();

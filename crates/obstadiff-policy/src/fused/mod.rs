@@ -57,7 +57,8 @@ pub struct GroupNormSpec {
     pub act: Activation,
 }
 
-/// Mish and its derivative as backend primitives (flex kernels, autodiff backward).
+/// Mish and GroupNorm → activation, with their derivatives, as backend primitives (flex
+/// kernels, autodiff backwards).
 #[backend_extension(Flex, Autodiff)]
 pub trait FusedOps: Backend {
     /// `x·tanh(ln(1 + eˣ))` element-wise.
@@ -151,7 +152,11 @@ impl FusedOps for Flex {
     ) -> FloatTensor<Self> {
         let shape = x.shape();
         let geo = Geometry::of(&shape, spec.axis);
-        let (x, gamma, beta) = (contiguous(x), contiguous(gamma), contiguous(beta));
+        let (x, gamma, beta) = (
+            x.to_contiguous(),
+            gamma.to_contiguous(),
+            beta.to_contiguous(),
+        );
         let y = group_norm::forward(values(&x), values(&gamma), values(&beta), geo, spec);
         FlexTensor::new(Bytes::from_elems(y), Layout::contiguous(shape), DType::F32)
     }
@@ -166,10 +171,10 @@ impl FusedOps for Flex {
         let (shape, param_shape) = (x.shape(), gamma.shape());
         let geo = Geometry::of(&shape, spec.axis);
         let (x, gamma, beta, grad) = (
-            contiguous(x),
-            contiguous(gamma),
-            contiguous(beta),
-            contiguous(grad),
+            x.to_contiguous(),
+            gamma.to_contiguous(),
+            beta.to_contiguous(),
+            grad.to_contiguous(),
         );
         let (dx, dgamma, dbeta) = group_norm::backward(
             values(&x),
@@ -190,16 +195,7 @@ impl FusedOps for Flex {
     }
 }
 
-/// A contiguous tensor starting at its storage's first element.
-fn contiguous(t: FlexTensor) -> FlexTensor {
-    if t.is_contiguous() && t.layout().start_offset() == 0 {
-        t
-    } else {
-        t.to_contiguous()
-    }
-}
-
-/// The `f32` elements of a tensor made by [`contiguous`].
+/// The `f32` elements of a tensor made by `to_contiguous` (its whole buffer, from offset 0).
 fn values(t: &FlexTensor) -> &[f32] {
     &t.storage::<f32>()[..t.layout().num_elements()]
 }
@@ -340,22 +336,30 @@ pub fn group_norm_act<const D: usize>(
                 spec,
             ))
         }
-        _ => {
-            let normed = match axis {
-                ChannelAxis::First => norm.forward(x),
-                ChannelAxis::Last => {
-                    let dims = x.dims();
-                    let positions = dims[1..D - 1].iter().product::<usize>();
-                    let seq = x.reshape([dims[0], positions, dims[D - 1]]);
-                    crate::unet::group_norm_last(norm, seq).reshape(dims)
-                }
-            };
-            match act {
-                Activation::Identity => normed,
-                Activation::Relu => activation::relu(normed),
-                Activation::Mish => activation::mish(normed),
-            }
+        _ => composed_group_norm_act(norm, x, axis, act),
+    }
+}
+
+/// [`group_norm_act`] from burn's ops: its fallback, and the reference of its tests.
+fn composed_group_norm_act<const D: usize>(
+    norm: &GroupNorm,
+    x: Tensor<D>,
+    axis: ChannelAxis,
+    act: Activation,
+) -> Tensor<D> {
+    let normed = match axis {
+        ChannelAxis::First => norm.forward(x),
+        ChannelAxis::Last => {
+            let dims = x.dims();
+            let positions = dims[1..D - 1].iter().product::<usize>();
+            let seq = x.reshape([dims[0], positions, dims[D - 1]]);
+            crate::unet::group_norm_last(norm, seq).reshape(dims)
         }
+    };
+    match act {
+        Activation::Identity => normed,
+        Activation::Relu => activation::relu(normed),
+        Activation::Mish => activation::mish(normed),
     }
 }
 
@@ -454,28 +458,6 @@ mod tests {
         norm
     }
 
-    /// burn's composition, the reference for the fused kernel.
-    fn composed<const D: usize>(
-        norm: &GroupNorm,
-        x: Tensor<D>,
-        axis: ChannelAxis,
-        act: Activation,
-    ) -> Tensor<D> {
-        let normed = match axis {
-            ChannelAxis::First => norm.forward(x),
-            ChannelAxis::Last => {
-                let dims = x.dims();
-                let seq = x.reshape([dims[0], dims[1..D - 1].iter().product(), dims[D - 1]]);
-                crate::unet::group_norm_last(norm, seq).reshape(dims)
-            }
-        };
-        match act {
-            Activation::Identity => normed,
-            Activation::Relu => activation::relu(normed),
-            Activation::Mish => activation::mish(normed),
-        }
-    }
-
     const ACTS: [Activation; 3] = [Activation::Identity, Activation::Relu, Activation::Mish];
 
     #[test]
@@ -488,7 +470,7 @@ mod tests {
             let x = Tensor::<4>::random([3, 8, 5, 6], Distribution::Normal(3.0, 4.0), &device);
             let norm = random_norm(2, 8, &device);
             let fused = group_norm_act(&norm, x.clone(), ChannelAxis::First, act);
-            let reference = composed(&norm, x, ChannelAxis::First, act);
+            let reference = composed_group_norm_act(&norm, x, ChannelAxis::First, act);
             fused
                 .into_data()
                 .assert_approx_eq::<f32>(&reference.into_data(), Tolerance::absolute(1e-4));
@@ -496,7 +478,7 @@ mod tests {
             let x = Tensor::<3>::random([4, 16, 16], Distribution::Normal(-1.0, 2.0), &device);
             let norm = random_norm(8, 16, &device);
             let fused = group_norm_act(&norm, x.clone(), ChannelAxis::Last, act);
-            let reference = composed(&norm, x, ChannelAxis::Last, act);
+            let reference = composed_group_norm_act(&norm, x, ChannelAxis::Last, act);
             fused
                 .into_data()
                 .assert_approx_eq::<f32>(&reference.into_data(), Tolerance::absolute(1e-4));
@@ -537,7 +519,9 @@ mod tests {
                 let channels = if axis == ChannelAxis::First { 12 } else { 8 };
                 let norm = random_norm(4, channels, &device);
                 let fused = norm_grads(&norm, &x, &w, |n, x| group_norm_act(n, x, axis, act));
-                let reference = norm_grads(&norm, &x, &w, |n, x| composed(n, x, axis, act));
+                let reference = norm_grads(&norm, &x, &w, |n, x| {
+                    composed_group_norm_act(n, x, axis, act)
+                });
                 for (got, want) in fused.iter().zip(&reference) {
                     got.assert_approx_eq::<f32>(want, Tolerance::absolute(2e-4));
                 }
