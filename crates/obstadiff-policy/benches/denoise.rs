@@ -1,10 +1,10 @@
-//! One DDIM denoising step (batch 1 and 4) and one full re-plan (encoder on 2 frames + N
+//! One DDIM denoising step (batch 1 and 4, and batch 1 with `f16` weights) and one full re-plan (encoder on 2 frames + N
 //! steps) of the quick preset at batch 1, and one training step at batch 32.
 //! `cargo bench -p obstadiff-policy`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use obstadiff_policy::speed::{TrainStepBench, synthetic_frames, synthetic_policy};
-use obstadiff_policy::{PolicyConfig, TrainConfig};
+use obstadiff_policy::{InferenceWeights, PolicyConfig, TrainConfig};
 
 fn bench(c: &mut Criterion) {
     let config = PolicyConfig::quick();
@@ -15,6 +15,16 @@ fn bench(c: &mut Criterion) {
     let mut x = policy.initial_noise(1);
     c.bench_function("quick/ddim_step_b1", |b| {
         b.iter(|| policy.denoise_step(&cond, &mut x, 50).unwrap())
+    });
+    // The same step with the convolution weights stored as half floats.
+    let half = PolicyConfig {
+        inference_weights: InferenceWeights::F16,
+        ..config.clone()
+    };
+    let mut half_policy = synthetic_policy(&half).unwrap();
+    let half_cond = half_policy.condition(&tobs, &poses, 1).unwrap();
+    c.bench_function("quick/ddim_step_b1_f16", |b| {
+        b.iter(|| half_policy.denoise_step(&half_cond, &mut x, 50).unwrap())
     });
     // Batched trials: 4 sequences share one pass over the weights.
     let (tobs4, poses4) = synthetic_frames(&config, 4 * config.n_obs_steps, 2);

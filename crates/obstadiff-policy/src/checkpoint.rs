@@ -63,7 +63,8 @@ impl CheckpointKind for PolicyConfig {
         "obstadiff.normalizer",
     ];
     const MISSING_HINT: &'static str = "";
-    const INFERENCE_KEYS: &'static [&'static str] = &["num_inference_steps", "n_action_steps"];
+    const INFERENCE_KEYS: &'static [&'static str] =
+        &["num_inference_steps", "n_action_steps", "inference_weights"];
 
     fn validate_config(&self) -> Result<()> {
         self.validate()

@@ -57,8 +57,24 @@ pub struct PolicyConfig {
     /// What the U-Net predicts: `epsilon` (the paper, Diffusion Policy) or `sample` (the
     /// clean actions; see [`PredictionType`] for why a short run needs it).
     pub prediction_type: PredictionType,
+    /// How the inference U-Net stores its convolution weights: `f32` (as trained) or `f16`
+    /// (half the bytes a denoising step reads; see [`InferenceWeights`]). Not a property of
+    /// the checkpoint: a policy can be loaded either way.
+    pub inference_weights: InferenceWeights,
     /// Seed of the weight initialisation and of the sampling noise.
     pub seed: u64,
+}
+
+/// Storage of the inference U-Net's convolution weights. `F16` rounds each weight to the
+/// nearest half float once, at load, and widens it back to `f32` inside the product
+/// ([`crate::half_gemm`]): activations and sums stay `f32`, the step reads half the bytes.
+/// Where the CPU lacks AVX2/FMA/F16C, `F16` falls back to `F32`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InferenceWeights {
+    #[default]
+    F32,
+    F16,
 }
 
 impl Default for PolicyConfig {
@@ -81,6 +97,7 @@ impl Default for PolicyConfig {
             num_train_timesteps: 100,
             num_inference_steps: 100,
             prediction_type: PredictionType::Epsilon,
+            inference_weights: InferenceWeights::F32,
             seed: 0,
         }
     }

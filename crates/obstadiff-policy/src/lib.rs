@@ -37,6 +37,11 @@
 //! backwards ([`fused`]); the same functions fall back to burn's composition on other
 //! devices.
 //!
+//! Inference runs the U-Net's denoising steps in plain Rust ([`unet_infer`]), its
+//! convolution weights in `f32` or, with `policy.inference_weights = "f16"`, in half
+//! floats widened inside the product ([`half_gemm`]; our choice, for speed: a step is
+//! bound by reading the weights).
+//!
 //! GPU backends (`cuda`, `wgpu` features) only add burn's devices; training and inference
 //! here run on `Device::flex()`.
 
@@ -50,6 +55,7 @@ pub mod encoder;
 mod epochs;
 pub mod error;
 pub mod fused;
+pub mod half_gemm;
 pub mod model;
 pub mod normalizer;
 pub mod open_loop;
@@ -62,7 +68,7 @@ pub mod train;
 pub mod unet;
 pub mod unet_infer;
 
-pub use config::{EncoderKind, LrScheduler, POSE_DIM, PolicyConfig, TrainConfig};
+pub use config::{EncoderKind, InferenceWeights, LrScheduler, POSE_DIM, PolicyConfig, TrainConfig};
 pub use data::TrainingSet;
 pub use error::{Error, Result};
 pub use policy::DiffusionPolicy;

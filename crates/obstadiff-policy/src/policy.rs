@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::checkpoint::Trained;
-use crate::config::{POSE_DIM, PolicyConfig};
+use crate::config::{InferenceWeights, POSE_DIM, PolicyConfig};
 use crate::model::DiffusionModel;
 use crate::normalizer::Normalizer;
 use crate::resnet::{Crop, ObsEncoder};
@@ -62,18 +62,18 @@ impl DiffusionPolicy {
     }
 
     /// Loads a checkpoint on the flex CPU device; with `expected`, a config that differs from
-    /// the checkpoint's is an error naming the differing keys, except the DDIM step count
-    /// and the executed slice, which the weights do not depend on: the policy then takes
-    /// `expected`'s.
+    /// the checkpoint's is an error naming the differing keys, except the DDIM step count,
+    /// the executed slice and the inference weights' storage, which the weights do not
+    /// depend on: the policy then takes `expected`'s.
     pub fn load(path: &Path, expected: Option<&PolicyConfig>) -> Result<Self> {
-        let mut policy = Self::from_trained(Trained::load(path, expected)?)?;
+        let mut trained = Trained::load(path, expected)?;
         if let Some(e) = expected {
-            if e.num_inference_steps != policy.config.num_inference_steps {
-                policy.set_inference_steps(e.num_inference_steps)?;
-            }
-            policy.config.n_action_steps = e.n_action_steps;
+            let c = &mut trained.config;
+            c.num_inference_steps = e.num_inference_steps;
+            c.n_action_steps = e.n_action_steps;
+            c.inference_weights = e.inference_weights;
         }
-        Ok(policy)
+        Self::from_trained(trained)
     }
 
     /// The inference U-Net, the DDIM scheduler, its step-embedding FiLM cache and the noise
@@ -92,7 +92,7 @@ impl DiffusionPolicy {
             config.prediction_type,
             config.num_inference_steps,
         )?;
-        let unet = InferenceUnet::new(&unet)?;
+        let unet = InferenceUnet::new(&unet, config.inference_weights)?;
         let step_film = unet.step_film(&scheduler.timesteps);
         let rng = ChaCha8Rng::seed_from_u64(config.seed);
         Ok(Self {
@@ -110,6 +110,12 @@ impl DiffusionPolicy {
 
     pub fn config(&self) -> &PolicyConfig {
         &self.config
+    }
+
+    /// The storage the U-Net's convolution weights actually use (`config().inference_weights`
+    /// asks; `f16` falls back to `f32` on CPUs without AVX2/FMA/F16C).
+    pub fn inference_weights(&self) -> InferenceWeights {
+        self.unet.weights()
     }
 
     pub fn normalizer(&self) -> &Normalizer {

@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use crate::Result;
 use crate::batch_grads::batch_gradients;
-use crate::config::{POSE_DIM, PolicyConfig, TrainConfig};
+use crate::config::{InferenceWeights, POSE_DIM, PolicyConfig, TrainConfig};
 use crate::data::TrainingSet;
 use crate::ema::{Ema, EmaConfig};
 use crate::model::DiffusionModel;
@@ -33,6 +33,8 @@ pub struct SpeedReport {
     pub threads: usize,
     pub unet_params: usize,
     pub encoder_params: usize,
+    /// Storage of the inference U-Net's convolution weights in the timed policy.
+    pub inference_weights: InferenceWeights,
     /// Median of one DDIM step (U-Net forward + scheduler update), batch 1.
     pub step_ms: f64,
     /// Median of one re-plan: encoder on `T_o` frames + `ddim_steps` steps, batch 1.
@@ -141,6 +143,7 @@ pub fn measure(
         threads: threads(),
         unet_params: model.unet.num_params(),
         encoder_params: model.encoder.num_params(),
+        inference_weights: policy.inference_weights(),
         step_ms: median(steps),
         replan_ms: median(plans),
         train_samples_per_s: train_throughput(config, train, train_steps)?,
@@ -247,4 +250,30 @@ pub fn train_throughput(config: &PolicyConfig, train: &TrainConfig, steps: usize
         bench.step()?;
     }
     Ok((steps.max(1) * train.batch_size) as f64 / t.elapsed().as_secs_f64())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::InferenceWeights;
+    use crate::half_gemm;
+
+    #[test]
+    fn reports_finite_figures_and_the_weights_used() {
+        let mut config = PolicyConfig::tiny();
+        config.inference_weights = InferenceWeights::F16;
+        let train = TrainConfig {
+            batch_size: 2,
+            ..TrainConfig::default()
+        };
+        let r = measure(&config, &train, 2, 1, 1).unwrap();
+        for v in [r.step_ms, r.replan_ms, r.train_samples_per_s] {
+            assert!(v.is_finite() && v > 0.0, "{r:?}");
+        }
+        assert_eq!(r.ddim_steps, config.num_inference_steps);
+        assert_eq!(
+            r.inference_weights == InferenceWeights::F16,
+            half_gemm::available()
+        );
+    }
 }

@@ -30,13 +30,21 @@
 //! less than the panels on one core, and splitting the panels over two rayon tasks gave
 //! nothing beyond the noise on this shared 2-core machine (figures in the crate README);
 //! a second thread also competes with the runtime's other work.
+//!
+//! With `policy.inference_weights = "f16"` the convolution panels hold half floats and the
+//! products run [`half_gemm`]'s kernel: the quick U-Net's 15.8 MB of convolution weights,
+//! more than the L3 this machine shares, become 7.9 MB, and a step takes about half the
+//! time (crate README). FiLM and step-embedding weights stay `f32`: they run once per
+//! re-plan or scheduler.
 
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::{GroupNorm, Linear};
 use burn::tensor::Tensor;
 use gemm::Parallelism;
 
+use crate::config::InferenceWeights;
 use crate::fused::mish_f32;
+use crate::half_gemm;
 use crate::unet::{
     ConditionalResidualBlock1d, ConditionalUnet1d, Conv1dBlock, sinusoidal_embedding,
 };
@@ -66,27 +74,63 @@ fn panel_width() -> usize {
 /// apart, a page each at the paper's widths.
 #[derive(Debug)]
 struct Panels {
-    data: Vec<f32>,
+    data: PanelData,
     depth: usize,
     n: usize,
     width: usize,
 }
 
+/// Panel values: `f32` for gemm, or half-float bits for [`half_gemm`].
+#[derive(Debug)]
+enum PanelData {
+    F32(Vec<f32>),
+    F16(Vec<u16>),
+}
+
 impl Panels {
-    /// From the row-major `w [depth, n]`.
+    /// From the row-major `w [depth, n]`, in `f32`.
     fn new(w: &[f32], depth: usize, n: usize) -> Self {
-        let width = panel_width();
+        Self::with(w, depth, n, InferenceWeights::F32)
+    }
+
+    /// From the row-major `w [depth, n]`, stored as `weights` asks where this CPU can
+    /// multiply it (`f16` needs [`half_gemm::available`]).
+    fn with(w: &[f32], depth: usize, n: usize, weights: InferenceWeights) -> Self {
+        let half = weights == InferenceWeights::F16 && half_gemm::available();
+        let width = if half {
+            half_gemm::WIDTH
+        } else {
+            panel_width()
+        };
         let mut data = vec![0.0; n.div_ceil(width) * depth * width];
         for (q, row) in w.chunks_exact(n).enumerate() {
             for (o, &v) in row.iter().enumerate() {
                 data[(o / width * depth + q) * width + o % width] = v;
             }
         }
+        let data = if half {
+            PanelData::F16(data.into_iter().map(half_gemm::to_bits).collect())
+        } else {
+            PanelData::F32(data)
+        };
         Self {
             data,
             depth,
             n,
             width,
+        }
+    }
+
+    /// Values held per panel.
+    fn panel_len(&self) -> usize {
+        self.depth * self.width
+    }
+
+    /// Number of values held.
+    fn len(&self) -> usize {
+        match &self.data {
+            PanelData::F32(d) => d.len(),
+            PanelData::F16(d) => d.len(),
         }
     }
 }
@@ -108,9 +152,29 @@ fn matmul_rows(
         return;
     }
     assert!(depth > 0 && start + (rows - 1) * step + depth <= lhs.len());
-    assert_eq!(w.data.len(), n.div_ceil(width) * depth * width);
+    assert_eq!(w.len(), n.div_ceil(width) * w.panel_len());
     assert!(out.len() >= rows * n);
-    for (p, panel) in w.data.chunks_exact(depth * width).enumerate() {
+    let data = match &w.data {
+        PanelData::F32(d) => d,
+        PanelData::F16(d) => {
+            for (p, panel) in d.chunks_exact(w.panel_len()).enumerate() {
+                let cols = width.min(n - p * width);
+                half_gemm::panel_product(
+                    &lhs[start..],
+                    step,
+                    rows,
+                    depth,
+                    panel,
+                    cols,
+                    &mut out[p * width..],
+                    n,
+                    accumulate,
+                );
+            }
+            return;
+        }
+    };
+    for (p, panel) in data.chunks_exact(w.panel_len()).enumerate() {
         let cols = width.min(n - p * width);
         // SAFETY: the asserts above keep every element gemm reads (the `lhs` windows, this
         // panel) and writes (`out` rows `< rows`, columns `p·width .. p·width + cols`)
@@ -247,7 +311,7 @@ struct Conv {
 }
 
 impl Conv {
-    fn new(conv: &Conv1d) -> Result<Self> {
+    fn new(conv: &Conv1d, weights: InferenceWeights) -> Result<Self> {
         let w = conv.weight.val();
         let [c_out, c_in, k] = w.dims();
         let v = values(w, "conv weight")?;
@@ -264,7 +328,7 @@ impl Conv {
             None => vec![0.0; c_out],
         };
         Ok(Self {
-            w: Panels::new(&t, k * c_in, c_out),
+            w: Panels::with(&t, k * c_in, c_out, weights),
             bias,
             c_in,
             c_out,
@@ -328,7 +392,7 @@ struct Upsample {
 }
 
 impl Upsample {
-    fn new(conv: &ConvTranspose1d) -> Result<Self> {
+    fn new(conv: &ConvTranspose1d, weights: InferenceWeights) -> Result<Self> {
         let w = conv.weight.val();
         let [c_in, c_out, k] = w.dims();
         if k != 4 {
@@ -348,7 +412,7 @@ impl Upsample {
             None => vec![0.0; c_out],
         };
         Ok(Self {
-            w: Panels::new(&t, c_in, 4 * c_out),
+            w: Panels::with(&t, c_in, 4 * c_out, weights),
             bias,
             c_in,
             c_out,
@@ -462,8 +526,8 @@ struct ConvBlock {
 }
 
 impl ConvBlock {
-    fn new(b: &Conv1dBlock) -> Result<Self> {
-        let conv = Conv::new(&b.conv)?;
+    fn new(b: &Conv1dBlock, weights: InferenceWeights) -> Result<Self> {
+        let conv = Conv::new(&b.conv, weights)?;
         let norm = Norm::new(&b.norm, conv.c_out)?;
         Ok(Self { conv, norm })
     }
@@ -495,7 +559,14 @@ struct ResBlock {
 }
 
 impl ResBlock {
-    fn new(r: &ConditionalResidualBlock1d, step_dim: usize, film_offset: usize) -> Result<Self> {
+    /// The FiLM projections stay `f32` whatever `weights` says: they run once per re-plan
+    /// or scheduler, not per step.
+    fn new(
+        r: &ConditionalResidualBlock1d,
+        step_dim: usize,
+        film_offset: usize,
+        weights: InferenceWeights,
+    ) -> Result<Self> {
         let (w, film_bias, [d_in, d_out]) = linear_values(&r.cond_encoder)?;
         if d_in <= step_dim {
             return Err(Error::Config(format!(
@@ -504,12 +575,16 @@ impl ResBlock {
         }
         let (w_step, w_global) = w.split_at(step_dim * d_out);
         Ok(Self {
-            block1: ConvBlock::new(&r.block1)?,
-            block2: ConvBlock::new(&r.block2)?,
+            block1: ConvBlock::new(&r.block1, weights)?,
+            block2: ConvBlock::new(&r.block2, weights)?,
             film_step: Panels::new(w_step, step_dim, d_out),
             film_global: Panels::new(w_global, d_in - step_dim, d_out),
             film_bias,
-            residual: r.residual.as_ref().map(Conv::new).transpose()?,
+            residual: r
+                .residual
+                .as_ref()
+                .map(|c| Conv::new(c, weights))
+                .transpose()?,
             channels: r.channels,
             film_offset,
         })
@@ -621,11 +696,12 @@ pub struct InferenceUnet {
 }
 
 impl InferenceUnet {
-    /// Copies the weights of `unet` (any device; read once).
-    pub fn new(unet: &ConditionalUnet1d) -> Result<Self> {
+    /// Copies the weights of `unet` (any device; read once), the convolutions' stored as
+    /// `weights` asks.
+    pub fn new(unet: &ConditionalUnet1d, weights: InferenceWeights) -> Result<Self> {
         let mut offset = 0;
         let mut block = |r: &ConditionalResidualBlock1d| {
-            let b = ResBlock::new(r, unet.step_embed_dim, offset);
+            let b = ResBlock::new(r, unet.step_embed_dim, offset, weights);
             offset += 2 * r.channels;
             b
         };
@@ -634,7 +710,11 @@ impl InferenceUnet {
             down.push(DownLevel {
                 res1: block(&l.res1)?,
                 res2: block(&l.res2)?,
-                downsample: l.downsample.as_ref().map(Conv::new).transpose()?,
+                downsample: l
+                    .downsample
+                    .as_ref()
+                    .map(|c| Conv::new(c, weights))
+                    .transpose()?,
             });
         }
         let mid = unet
@@ -647,11 +727,11 @@ impl InferenceUnet {
             up.push(UpLevel {
                 res1: block(&l.res1)?,
                 res2: block(&l.res2)?,
-                upsample: Upsample::new(&l.upsample)?,
+                upsample: Upsample::new(&l.upsample, weights)?,
             });
         }
-        let final_block = ConvBlock::new(&unet.final_block)?;
-        let final_conv = Conv::new(&unet.final_conv)?;
+        let final_block = ConvBlock::new(&unet.final_block, weights)?;
+        let final_conv = Conv::new(&unet.final_conv, weights)?;
         let kernel = final_block.conv.k;
         let first = &down
             .first()
@@ -680,6 +760,15 @@ impl InferenceUnet {
             .flat_map(|l| [&l.res1, &l.res2])
             .chain(&self.mid)
             .chain(self.up.iter().flat_map(|l| [&l.res1, &l.res2]))
+    }
+
+    /// How the convolution weights are stored: `F16` only where it was asked for and the
+    /// CPU runs [`half_gemm`].
+    pub fn weights(&self) -> InferenceWeights {
+        match self.final_conv.w.data {
+            PanelData::F32(_) => InferenceWeights::F32,
+            PanelData::F16(_) => InferenceWeights::F16,
+        }
     }
 
     /// Width of the global condition.
@@ -890,6 +979,23 @@ mod tests {
         }
     }
 
+    /// Rounds every parameter to the nearest half float, so that `f16` storage loses
+    /// nothing and the `f16` forward must match burn's as closely as the `f32` one.
+    struct RoundToHalf;
+    impl ModuleMapper for RoundToHalf {
+        fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            p.map(|t| {
+                let shape = t.dims();
+                let v: Vec<f32> = t
+                    .into_data()
+                    .iter::<f32>()
+                    .map(|v| half::f16::from_f32(v).to_f32())
+                    .collect();
+                Tensor::<D>::from_data(TensorData::new(v, shape), &Device::flex())
+            })
+        }
+    }
+
     fn normal(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
         (0..n).map(|_| rng.sample(StandardNormal)).collect()
     }
@@ -903,7 +1009,7 @@ mod tests {
             .fold(0.0, f32::max)
     }
 
-    fn check(down_dims: &[usize], kernel_size: usize, batch: usize) {
+    fn check(down_dims: &[usize], kernel_size: usize, batch: usize, weights: InferenceWeights) {
         let device = Device::flex();
         device.seed(7);
         let config = UnetConfig {
@@ -915,12 +1021,15 @@ mod tests {
             n_groups: 8,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let net = ConditionalUnet1d::new(&config, &device).map(&mut Perturb(rng.clone()));
+        let mut net = ConditionalUnet1d::new(&config, &device).map(&mut Perturb(rng.clone()));
+        if weights == InferenceWeights::F16 {
+            net = net.map(&mut RoundToHalf);
+        }
         let horizon = 16;
         let x = normal(&mut rng, batch * horizon * 7);
         let g = normal(&mut rng, batch * 12);
         let timesteps = [90, 57, 3];
-        let mut fast = InferenceUnet::new(&net).unwrap();
+        let mut fast = InferenceUnet::new(&net, weights).unwrap();
         let step = fast.step_film(&timesteps);
         let global = fast.global_film(&g, batch).unwrap();
         for (index, &t) in timesteps.iter().enumerate() {
@@ -943,7 +1052,7 @@ mod tests {
                 let d = max_rel_diff(&got, &want);
                 assert!(
                     d <= 1e-4,
-                    "dims {down_dims:?} k {kernel_size} batch {batch} t {t}: differs by {d}"
+                    "{weights:?} dims {down_dims:?} k {kernel_size} batch {batch} t {t}: differs by {d}"
                 );
             }
             assert!(want.iter().any(|v| v.abs() > 0.1), "a trivial output");
@@ -955,10 +1064,47 @@ mod tests {
         for dims in [&[16, 32][..], &[64, 128, 256]] {
             for kernel in [3, 5] {
                 for batch in [1, 3] {
-                    check(dims, kernel, batch);
+                    check(dims, kernel, batch, InferenceWeights::F32);
                 }
             }
         }
+    }
+
+    #[test]
+    fn half_weights_match_the_burn_unet_with_the_same_rounded_weights() {
+        if !half_gemm::available() {
+            eprintln!("no AVX2/FMA/F16C on this CPU: f16 weights fall back to f32 here");
+        }
+        for dims in [&[16, 32][..], &[64, 128, 256]] {
+            for batch in [1, 3] {
+                check(dims, 5, batch, InferenceWeights::F16);
+            }
+        }
+        let device = Device::flex();
+        let config = UnetConfig {
+            input_dim: 7,
+            global_cond_dim: 4,
+            step_embed_dim: 16,
+            down_dims: vec![16, 32],
+            kernel_size: 5,
+            n_groups: 8,
+        };
+        let net = ConditionalUnet1d::new(&config, &device);
+        let fast = InferenceUnet::new(&net, InferenceWeights::F16).unwrap();
+        let conv = &fast.down[0].res1.block1.conv.w;
+        assert_eq!(
+            matches!(conv.data, PanelData::F16(_)),
+            half_gemm::available(),
+            "the convolutions are stored in f16 exactly where the kernel runs"
+        );
+        assert_eq!(
+            fast.weights() == InferenceWeights::F16,
+            half_gemm::available()
+        );
+        assert!(matches!(
+            fast.down[0].res1.film_global.data,
+            PanelData::F32(_)
+        ));
     }
 
     #[test]
@@ -972,7 +1118,11 @@ mod tests {
             kernel_size: 5,
             n_groups: 8,
         };
-        let mut fast = InferenceUnet::new(&ConditionalUnet1d::new(&config, &device)).unwrap();
+        let mut fast = InferenceUnet::new(
+            &ConditionalUnet1d::new(&config, &device),
+            InferenceWeights::F32,
+        )
+        .unwrap();
         assert!(fast.global_film(&[0.0; 5], 1).is_err());
         let step = fast.step_film(&[1]);
         let global = fast.global_film(&[0.0; 4], 1).unwrap();

@@ -4,10 +4,12 @@
 mod common;
 
 use common::{TwoDemos, device_turn, diffusion_overfit_schedule};
-use obstadiff_core::policy::Policy;
+use obstadiff_core::policy::{ActionChunk, Policy};
 use obstadiff_policy::checkpoint::load_checkpoint;
 use obstadiff_policy::scheduler::PredictionType;
-use obstadiff_policy::{DiffusionPolicy, Error, PolicyConfig, TrainConfig, TrainingSet, train};
+use obstadiff_policy::{
+    DiffusionPolicy, Error, InferenceWeights, PolicyConfig, TrainConfig, TrainingSet, train,
+};
 
 const LEN: usize = 24;
 const DEMOS: TwoDemos = TwoDemos {
@@ -134,6 +136,29 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
     a.set_inference_steps(fewer.num_inference_steps).unwrap();
     a.reseed(policy.seed);
     assert_eq!(a.predict(&h).unwrap(), c.predict(&h).unwrap());
+
+    // So is the storage of the inference weights: f16 samples far closer to f32 than
+    // another noise seed does.
+    let half = PolicyConfig {
+        inference_weights: InferenceWeights::F16,
+        ..fewer.clone()
+    };
+    let mut d = DiffusionPolicy::load(&report.last_checkpoint, Some(&half)).unwrap();
+    assert_eq!(d.config(), &half);
+    a.reseed(policy.seed);
+    let full = a.predict(&h).unwrap();
+    let halved = d.predict(&h).unwrap();
+    let other_noise = a.predict(&h).unwrap();
+    let gap = |x: &ActionChunk, y: &ActionChunk| -> f64 {
+        x.poses
+            .iter()
+            .zip(&y.poses)
+            .map(|(p, q)| p.position.metric_distance(&q.position))
+            .sum()
+    };
+    let (by_weights, by_noise) = (gap(&full, &halved), gap(&full, &other_noise));
+    eprintln!("f16 vs f32: {by_weights:.2e} m summed; another noise draw: {by_noise:.2e} m");
+    assert!(by_weights * 5.0 < by_noise);
 
     let other = PolicyConfig {
         down_dims: vec![32, 64],

@@ -60,6 +60,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "  U-Net down_dims {:?}, obs {}×{}, {} / {} parameters (U-Net / encoder)",
             r.down_dims, r.obs_hw[0], r.obs_hw[1], r.unet_params, r.encoder_params
         );
+        let weights = format!("{:?}", r.inference_weights).to_lowercase();
+        println!("  U-Net conv weights:               {weights:>9}");
         println!("  one DDIM step (batch 1):          {:>9.2} ms", r.step_ms);
         println!(
             "  one re-plan, {:>3} steps (batch 1): {:>9.1} ms",
