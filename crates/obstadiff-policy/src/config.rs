@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::action_frame::ActionFrame;
 use crate::resnet::{DpResnetEncoder, ImageInput, ResnetConfig};
 use crate::scheduler::PredictionType;
 use crate::{Error, Result};
@@ -54,6 +55,9 @@ pub struct PolicyConfig {
     pub num_train_timesteps: usize,
     /// DDIM steps per re-plan (paper 100).
     pub num_inference_steps: usize,
+    /// Frame of the predicted poses: `base` (absolute, Diffusion Policy) or `end-effector`
+    /// (relative to the latest observed pose; see [`ActionFrame`]).
+    pub action_frame: ActionFrame,
     /// What the U-Net predicts: `epsilon` (the paper, Diffusion Policy) or `sample` (the
     /// clean actions; see [`PredictionType`] for why a short run needs it).
     pub prediction_type: PredictionType,
@@ -97,6 +101,7 @@ impl Default for PolicyConfig {
             num_train_timesteps: 100,
             num_inference_steps: 100,
             prediction_type: PredictionType::Epsilon,
+            action_frame: ActionFrame::Base,
             inference_weights: InferenceWeights::F32,
             seed: 0,
         }

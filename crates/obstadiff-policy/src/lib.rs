@@ -37,6 +37,10 @@
 //! backwards ([`fused`]); the same functions fall back to burn's composition on other
 //! devices.
 //!
+//! Actions are 7-D poses in the robot's base frame (Diffusion Policy), or with
+//! `policy.action_frame = "end-effector"` relative to the latest observed pose
+//! ([`action_frame`]); the normaliser's action statistics are those of the frame used.
+//!
 //! Inference runs the U-Net's denoising steps in plain Rust ([`unet_infer`]), its
 //! convolution weights in `f32` or, with `policy.inference_weights = "f16"`, in half
 //! floats widened inside the product ([`half_gemm`]; our choice, for speed: a step is
@@ -46,6 +50,7 @@
 //! here run on `Device::flex()`.
 
 pub mod act;
+pub mod action_frame;
 pub mod batch_grads;
 pub mod checkpoint;
 pub mod config;
@@ -68,7 +73,9 @@ pub mod train;
 pub mod unet;
 pub mod unet_infer;
 
-pub use config::{EncoderKind, InferenceWeights, LrScheduler, POSE_DIM, PolicyConfig, TrainConfig};
+pub use config::{
+    ActionFrame, EncoderKind, InferenceWeights, LrScheduler, POSE_DIM, PolicyConfig, TrainConfig,
+};
 pub use data::TrainingSet;
 pub use error::{Error, Result};
 pub use policy::DiffusionPolicy;

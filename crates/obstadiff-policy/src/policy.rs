@@ -188,8 +188,8 @@ impl DiffusionPolicy {
         Ok(())
     }
 
-    /// A full re-plan: raw action values `batch × horizon × 7` (quaternions not yet
-    /// normalised).
+    /// A full re-plan: raw base-frame action values `batch × horizon × 7` (quaternions not
+    /// yet normalised in the `base` action frame; normalised by the conversion otherwise).
     pub fn plan(&mut self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Vec<f32>> {
         let cond = self.condition(tobs, poses, batch)?;
         let mut x = self.initial_noise(batch);
@@ -197,6 +197,9 @@ impl DiffusionPolicy {
             self.denoise_step(&cond, &mut x, index)?;
         }
         self.normalizer.action.unnormalize(&mut x);
+        self.config
+            .action_frame
+            .to_base(&mut x, poses, batch, self.config.n_obs_steps)?;
         Ok(x)
     }
 

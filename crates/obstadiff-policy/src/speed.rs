@@ -227,7 +227,7 @@ impl TrainStepBench {
             normalizer: &self.normalizer,
             schedule: &self.schedule,
         };
-        let batch = batcher.batch(&self.sampler, &self.samples, &mut self.rng);
+        let batch = batcher.batch(&self.sampler, &self.samples, &mut self.rng)?;
         let model = self
             .model
             .take()

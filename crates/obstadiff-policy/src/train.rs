@@ -92,11 +92,29 @@ pub fn cosine_lr(base: f64, step: usize, warmup: usize, total: usize) -> f64 {
     base * (0.5 * (1.0 + (std::f64::consts::PI * progress).cos())).max(0.0)
 }
 
-/// Min–max statistics of actions and poses over the frames of `episodes`.
-pub fn fit_normalizer(data: &TrainingSet, episodes: &[usize]) -> Result<Normalizer> {
+/// Min–max statistics of the actions of every window of `sampler`, in the policy's
+/// action frame, and of the poses over the frames of `episodes` (the sampler's).
+pub fn fit_normalizer(
+    data: &TrainingSet,
+    episodes: &[usize],
+    sampler: &SequenceSampler,
+    policy: &PolicyConfig,
+) -> Result<Normalizer> {
     let frames = || episodes.iter().flat_map(|&e| data.episode_frames(e));
+    let mut actions = Vec::new();
+    for s in 0..sampler.len() {
+        let window = sampler.frames(s).unwrap_or_default();
+        let Some(&reference) = window.get(policy.n_obs_steps - 1) else {
+            continue;
+        };
+        let start = actions.len();
+        actions.extend(window.iter().flat_map(|&f| *data.action(f)));
+        policy
+            .action_frame
+            .express(&mut actions[start..], data.ee_pose(reference))?;
+    }
     Ok(Normalizer {
-        action: MinMax::fit(frames().map(|i| &data.action(i)[..]), POSE_DIM)?,
+        action: MinMax::fit(actions.chunks_exact(POSE_DIM), POSE_DIM)?,
         ee_pose: MinMax::fit(frames().map(|i| &data.ee_pose(i)[..]), POSE_DIM)?,
     })
 }
@@ -110,13 +128,14 @@ pub(crate) struct Batcher<'a> {
 }
 
 impl Batcher<'_> {
-    /// A batch of the windows `samples` of `sampler`, noised at random diffusion steps.
+    /// A batch of the windows `samples` of `sampler`, noised at random diffusion steps;
+    /// an error where a pose cannot be expressed in the action frame (not finite).
     pub(crate) fn batch(
         &self,
         sampler: &SequenceSampler,
         samples: &[usize],
         rng: &mut ChaCha8Rng,
-    ) -> Batch {
+    ) -> Result<Batch> {
         let (h, t_o) = (self.policy.horizon, self.policy.n_obs_steps);
         let mut batch = Batch {
             size: samples.len(),
@@ -136,6 +155,9 @@ impl Batcher<'_> {
                 batch.poses.extend_from_slice(self.data.ee_pose(f));
             }
             let mut actions: Vec<f32> = frames.iter().flat_map(|&f| *self.data.action(f)).collect();
+            self.policy
+                .action_frame
+                .express(&mut actions, self.data.ee_pose(frames[t_o - 1]))?;
             self.normalizer.action.normalize(&mut actions);
             let noise: Vec<f32> = (0..actions.len())
                 .map(|_| rng.sample(StandardNormal))
@@ -148,7 +170,7 @@ impl Batcher<'_> {
             batch.timesteps.push(k);
         }
         self.normalizer.ee_pose.normalize(&mut batch.poses);
-        batch
+        Ok(batch)
     }
 }
 
@@ -164,7 +186,7 @@ fn evaluate(
     let idx: Vec<usize> = (0..sampler.len()).collect();
     let (mut sum, mut n) = (0.0, 0usize);
     for chunk in idx.chunks(train.batch_size) {
-        let batch = batcher.batch(sampler, chunk, &mut rng);
+        let batch = batcher.batch(sampler, chunk, &mut rng)?;
         let loss = model.loss(&batch, batcher.policy, device, Crop::Center)?;
         sum += scalar(loss)? * chunk.len() as f64;
         n += chunk.len();
@@ -252,7 +274,7 @@ pub fn train(
         .with_epsilon(train.adam_eps as f32)
         .with_weight_decay(train.weight_decay as f32)
         .init();
-    let mut normalizer = fit_normalizer(data, &train_eps)?;
+    let mut normalizer = fit_normalizer(data, &train_eps, &train_sampler, policy)?;
     let (mut step, mut best) = (0usize, Best::new());
     let mut log: Vec<EpochLog> = Vec::new();
     let mut resumed_after = None;
@@ -336,7 +358,7 @@ pub fn train(
         let mut meter = EpochMeter::start("", epoch, train.epochs, steps_per_epoch, train.progress);
         let mut lr = train.learning_rate(step, total_steps);
         for chunk in order.chunks(train.batch_size) {
-            let batch = batcher.batch(&train_sampler, chunk, &mut rng);
+            let batch = batcher.batch(&train_sampler, chunk, &mut rng)?;
             let (grads, loss) = batch_gradients(&model, &batch, policy, &ad, Some(&mut crop_rng))?;
             lr = train.learning_rate(step, total_steps);
             model = optim.step(lr, model, grads);

@@ -8,7 +8,8 @@ use obstadiff_core::policy::{ActionChunk, Policy};
 use obstadiff_policy::checkpoint::load_checkpoint;
 use obstadiff_policy::scheduler::PredictionType;
 use obstadiff_policy::{
-    DiffusionPolicy, Error, InferenceWeights, PolicyConfig, TrainConfig, TrainingSet, train,
+    ActionFrame, DiffusionPolicy, Error, InferenceWeights, PolicyConfig, TrainConfig, TrainingSet,
+    train,
 };
 
 const LEN: usize = 24;
@@ -95,6 +96,22 @@ fn fit_two_demonstrations(policy: &PolicyConfig) -> (f64, [f32; 2]) {
 #[test]
 fn tiny_policy_overfits_two_demonstrations() {
     let (ratio, errors) = fit_two_demonstrations(&overfit_policy());
+    assert!(ratio >= 10.0, "loss fell only {ratio}×");
+    assert!(
+        errors.iter().all(|&e| e < 0.1),
+        "position errors {errors:?}"
+    );
+}
+
+/// The same with the chunks relative to the latest observed pose: training converts them,
+/// sampling converts them back, and the samples must land on the same base-frame poses.
+#[test]
+fn tiny_policy_overfits_two_demonstrations_in_the_end_effector_frame() {
+    let policy = PolicyConfig {
+        action_frame: ActionFrame::EndEffector,
+        ..overfit_policy()
+    };
+    let (ratio, errors) = fit_two_demonstrations(&policy);
     assert!(ratio >= 10.0, "loss fell only {ratio}×");
     assert!(
         errors.iter().all(|&e| e < 0.1),
