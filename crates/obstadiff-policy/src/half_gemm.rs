@@ -13,6 +13,7 @@ pub const WIDTH: usize = 16;
 
 /// Rows per register block: `2 · ROWS` accumulators, two weight vectors and a broadcast
 /// fit AVX2's 16 registers.
+#[cfg(target_arch = "x86_64")]
 const ROWS: usize = 6;
 
 /// Whether this CPU runs the kernel.
@@ -59,6 +60,9 @@ pub fn panel_product(
     assert!((rows - 1) * step + depth <= lhs.len());
     assert!(panel.len() >= depth * WIDTH);
     assert!((rows - 1) * ldo + cols <= out.len());
+    // Unreachable elsewhere: `available()` is false there.
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (panel, accumulate);
     #[cfg(target_arch = "x86_64")]
     for r0 in (0..rows).step_by(ROWS) {
         let n = ROWS.min(rows - r0);
@@ -89,6 +93,7 @@ pub fn panel_product(
 }
 
 /// One register block's inputs (see [`panel_product`]).
+#[cfg(target_arch = "x86_64")]
 struct Block<'a> {
     lhs: &'a [f32],
     step: usize,
