@@ -255,7 +255,6 @@ pub fn train_throughput(config: &PolicyConfig, train: &TrainConfig, steps: usize
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::InferenceWeights;
     use crate::half_gemm;
 
     #[test]

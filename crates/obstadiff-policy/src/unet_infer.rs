@@ -154,8 +154,39 @@ fn matmul_rows(
     assert!(depth > 0 && start + (rows - 1) * step + depth <= lhs.len());
     assert_eq!(w.len(), n.div_ceil(width) * w.panel_len());
     assert!(out.len() >= rows * n);
-    let data = match &w.data {
-        PanelData::F32(d) => d,
+    match &w.data {
+        PanelData::F32(d) => {
+            for (p, panel) in d.chunks_exact(w.panel_len()).enumerate() {
+                let cols = width.min(n - p * width);
+                // SAFETY: the asserts above keep every element gemm reads (the `lhs`
+                // windows, this panel) and writes (`out` rows `< rows`, columns
+                // `p·width .. p·width + cols`) inside the slices; `out` does not alias the
+                // inputs. gemm's view is transposed: `out^T [cols, rows] = panel^T · windows^T`.
+                unsafe {
+                    gemm::gemm(
+                        cols,
+                        rows,
+                        depth,
+                        out.as_mut_ptr().add(p * width),
+                        n as isize,
+                        1,
+                        accumulate,
+                        panel.as_ptr(),
+                        width as isize,
+                        1,
+                        lhs.as_ptr().add(start),
+                        step as isize,
+                        1,
+                        1.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        Parallelism::None,
+                    );
+                }
+            }
+        }
         PanelData::F16(d) => {
             for (p, panel) in d.chunks_exact(w.panel_len()).enumerate() {
                 let cols = width.min(n - p * width);
@@ -171,37 +202,6 @@ fn matmul_rows(
                     accumulate,
                 );
             }
-            return;
-        }
-    };
-    for (p, panel) in data.chunks_exact(w.panel_len()).enumerate() {
-        let cols = width.min(n - p * width);
-        // SAFETY: the asserts above keep every element gemm reads (the `lhs` windows, this
-        // panel) and writes (`out` rows `< rows`, columns `p·width .. p·width + cols`)
-        // inside the slices; `out` does not alias the inputs. gemm's view is transposed:
-        // `out^T [cols, rows] = panel^T · windows^T`.
-        unsafe {
-            gemm::gemm(
-                cols,
-                rows,
-                depth,
-                out.as_mut_ptr().add(p * width),
-                n as isize,
-                1,
-                accumulate,
-                panel.as_ptr(),
-                width as isize,
-                1,
-                lhs.as_ptr().add(start),
-                step as isize,
-                1,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                Parallelism::None,
-            );
         }
     }
 }
