@@ -9,8 +9,11 @@
 //!
 //! Training scenes: a target pose without a bottleneck pose, or one the demonstrator gives
 //! up on, is redrawn (`obstadiff_sim::redrawn_training_trial`), so the collection holds
-//! `n_configs × poses_per_config` demonstrations (90 on both presets); each manifest scene
-//! records its `target_redraws`.
+//! `n_configs × poses_per_config × draws_per_scene` demonstrations (90 on both presets);
+//! each manifest scene records its `target_draw` and `target_redraws`. Draw `k` of a scene
+//! takes its target poses from redraw `k · (TRAIN_MAX_REDRAWS + 1)` on: draw 0 is the
+//! scene's own pose, the others new fruit positions, target-plant leaves and light in the
+//! same obstacle layout.
 //!
 //! Seeds: alignment episode `j` uses `splitmix(seed, j)`, replay entry `k`
 //! `splitmix(seed ^ REPLAY, k)`; the demonstrator derives each retry's seed from it.
@@ -44,8 +47,10 @@ enum Job {
         episode: usize,
         /// Configuration and pose index of the training scene.
         scene: (usize, usize),
-        /// The scene with its target pose redrawn `redraws` times: the first that has a
-        /// bottleneck.
+        /// Which of the scene's `draws_per_scene` target poses.
+        draw: usize,
+        /// The scene with its target pose redrawn `redraws` times past the draw's first:
+        /// the first that has a bottleneck.
         trial: Trial,
         redraws: usize,
         bottleneck: Bottleneck,
@@ -77,17 +82,19 @@ struct Recorded {
     redraws: usize,
 }
 
-/// The first of training scene `(config, index)`'s target poses from redraw `from` on
-/// that has a bottleneck pose, with its redraw count; `None` if none up to
-/// `TRAIN_MAX_REDRAWS` has.
+/// The first of training scene `(config, index)`'s target poses of draw `draw` from redraw
+/// `from` on that has a bottleneck pose, with its redraw count within the draw; `None` if
+/// none up to `TRAIN_MAX_REDRAWS` has.
 fn free_scene(
     (config, index): (usize, usize),
+    draw: usize,
     from: usize,
     greenhouse_seed: u64,
 ) -> Result<Option<(Trial, usize, Bottleneck)>, obstadiff_sim::SimError> {
     let arm = Sawyer::new();
+    let first = draw * (TRAIN_MAX_REDRAWS + 1);
     for redraw in from..=TRAIN_MAX_REDRAWS {
-        let t = redrawn_training_trial(config, index, redraw, greenhouse_seed)?;
+        let t = redrawn_training_trial(config, index, first + redraw, greenhouse_seed)?;
         if let Some(b) = bottleneck(&World::new(t.scene()), &arm) {
             return Ok(Some((t, redraw, b)));
         }
@@ -106,6 +113,7 @@ impl Job {
             Job::Alignment {
                 episode,
                 scene,
+                draw,
                 trial,
                 redraws,
                 bottleneck,
@@ -118,7 +126,7 @@ impl Job {
                 loop {
                     match alignment_demo(sim, &trial, &b, seed, p) {
                         Err(e @ ExpertError::GaveUp { .. }) => {
-                            match free_scene(*scene, redraws + 1, sim.greenhouse_seed)? {
+                            match free_scene(*scene, *draw, redraws + 1, sim.greenhouse_seed)? {
                                 Some(next) => (trial, redraws, b) = next,
                                 None => return Err(e),
                             }
@@ -190,20 +198,22 @@ struct Plan {
 fn plan(cfg: &Config) -> Result<Plan> {
     let c = &cfg.collect;
     let seed = cfg.sim.greenhouse_seed;
-    let scenes: Vec<(usize, usize)> = (0..c.n_configs)
+    let scenes: Vec<((usize, usize), usize)> = (0..c.n_configs)
         .flat_map(|config| (0..c.poses_per_config).map(move |index| (config, index)))
+        .flat_map(|scene| (0..c.draws_per_scene).map(move |draw| (scene, draw)))
         .collect();
     let found = scenes
         .into_par_iter()
-        .map(|scene| Ok((scene, free_scene(scene, 0, seed)?)))
+        .map(|(scene, draw)| Ok((scene, draw, free_scene(scene, draw, 0, seed)?)))
         .collect::<Result<Vec<_>>>()?;
     let mut align = Vec::new();
     let mut skipped = Vec::new();
-    for (scene, free) in found {
+    for (scene, draw, free) in found {
         match free {
             Some((trial, redraws, bottleneck)) => align.push(Job::Alignment {
                 episode: align.len(),
                 scene,
+                draw,
                 trial,
                 redraws,
                 bottleneck,
@@ -265,6 +275,28 @@ fn resume_point(committed: &[serde_json::Value], jobs: &[Job], dir: &Path) -> Re
     Ok(next)
 }
 
+/// Refuses to continue a dataset whose alignment episodes were recorded with another
+/// disturbance (episodes from before the setting existed were recorded without one).
+fn check_disturbance(committed: &[serde_json::Value], cfg: &Config, dir: &Path) -> Result<()> {
+    let want = (cfg.collect.disturbance_m, cfg.collect.disturbance_rad);
+    for scene in committed {
+        let field = |k: &str| scene.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
+        let found = (field("disturbance_m"), field("disturbance_rad"));
+        if found != want {
+            bail!(
+                "{}: its episodes were recorded with collect.disturbance_m = {}, \
+                 disturbance_rad = {}; cannot continue it with {} and {}; use another --out",
+                dir.display(),
+                found.0,
+                found.1,
+                want.0,
+                want.1
+            );
+        }
+    }
+    Ok(())
+}
+
 /// What a collection did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CollectSummary {
@@ -311,6 +343,7 @@ pub fn collect(
         skipped,
     } = plan(cfg)?;
     let m = writer.manifest();
+    check_disturbance(&m.scenes, cfg, out)?;
     let align_from = resume_point(&m.scenes, &align, out)?;
     let inter_from = resume_point(&m.replay_scenes, &inter, out)?;
     let counts = m.counts;
@@ -350,6 +383,8 @@ pub fn collect(
     }
     let params = DemoParams {
         max_attempts: cfg.collect.max_attempts,
+        disturbance_m: cfg.collect.disturbance_m,
+        disturbance_rad: cfg.collect.disturbance_rad,
         ..DemoParams::default()
     };
     let mut summary = CollectSummary {
@@ -452,7 +487,8 @@ fn append(writer: &mut DatasetWriter, job: &Job, recorded: Recorded) -> Result<(
     let Recorded { demo, redraws } = recorded;
     let mut scene = json!(demo.info);
     match (job, demo.g0) {
-        (Job::Alignment { .. }, _) => {
+        (Job::Alignment { draw, .. }, _) => {
+            scene["target_draw"] = json!(draw);
             scene["target_redraws"] = json!(redraws);
             writer.append_episode(&demo.frames, scene, demo.planner)?
         }
@@ -490,6 +526,39 @@ mod tests {
     }
 
     #[test]
+    fn further_draws_of_a_scene_take_new_target_poses_in_its_layout() {
+        let mut cfg = small();
+        cfg.collect.poses_per_config = 2;
+        cfg.collect.draws_per_scene = 3;
+        let plan = plan(&cfg).unwrap();
+        assert_eq!(plan.align.len() + plan.skipped.len(), 6);
+        let mut by_scene: BTreeMap<(usize, usize), Vec<(usize, Trial)>> = BTreeMap::new();
+        for job in &plan.align {
+            let Job::Alignment {
+                scene, draw, trial, ..
+            } = job
+            else {
+                unreachable!("alignment jobs only")
+            };
+            by_scene.entry(*scene).or_default().push((*draw, *trial));
+        }
+        for (scene, draws) in by_scene {
+            let own = training_trial(scene.0, scene.1, cfg.sim.greenhouse_seed).unwrap();
+            for (draw, t) in &draws {
+                assert_eq!(t.id, own.id);
+                assert_eq!(t.spec.layout, own.spec.layout, "{scene:?} draw {draw}");
+            }
+            let mut targets: Vec<_> = draws.iter().map(|(_, t)| t.spec.target.position).collect();
+            targets.dedup();
+            assert_eq!(
+                targets.len(),
+                draws.len(),
+                "{scene:?}: a target pose repeats"
+            );
+        }
+    }
+
+    #[test]
     fn interrupted_collection_resumes_and_every_demo_is_clean() {
         let cfg = small();
         let out = std::env::temp_dir().join(format!("obstadiff-collect-{}", std::process::id()));
@@ -511,6 +580,11 @@ mod tests {
         // A third run has nothing left to do.
         let third = collect(&cfg, &out, false, None).unwrap();
         assert_eq!((third.new_episodes, third.new_replay), (0, 0));
+        // Continuing it with noise injection would mix two kinds of demonstration.
+        let mut noisy = cfg.clone();
+        noisy.collect.disturbance_m = 0.02;
+        let err = collect(&noisy, &out, false, None).unwrap_err();
+        assert!(err.to_string().contains("disturbance_m = 0"), "{err}");
 
         // Every stored alignment demonstration, executed again, touches no obstacle and
         // ends at its bottleneck.

@@ -58,6 +58,10 @@ pub struct CollectConfig {
     pub n_configs: usize,
     /// Target poses per configuration (at most 30).
     pub poses_per_config: usize,
+    /// Demonstrations per training scene: the first on the scene's own target pose, each
+    /// further one on a redrawn target pose in the same obstacle layout (new fruit position,
+    /// target-plant leaves and light). 1 = the paper's 90 demonstrations.
+    pub draws_per_scene: usize,
     /// Interaction trajectories of the replay library.
     pub n_replay: usize,
     /// Seed of the demonstrator (paths, speed profiles, tremor, perturbations).
@@ -66,6 +70,12 @@ pub struct CollectConfig {
     pub full_resolution: bool,
     /// Planning + execution attempts per demonstration before the collection fails.
     pub max_attempts: usize,
+    /// Noise injection (DART): the largest offset per axis, metres, and rotation about
+    /// each axis, radians, of a slow disturbance of the executed alignment commands; the
+    /// recorded actions stay the planned ones, so the demonstrations show how to get back
+    /// onto the path. 0 = clean demonstrations.
+    pub disturbance_m: f64,
+    pub disturbance_rad: f64,
 }
 
 impl Default for CollectConfig {
@@ -73,10 +83,13 @@ impl Default for CollectConfig {
         Self {
             n_configs: 3,
             poses_per_config: 30,
+            draws_per_scene: 1,
             n_replay: 26,
             seed: 0,
             full_resolution: false,
             max_attempts: 6,
+            disturbance_m: 0.0,
+            disturbance_rad: 0.0,
         }
     }
 }
@@ -152,8 +165,12 @@ impl Config {
             (1..=obstadiff_sim::trials::TRAIN_CONFIGS).contains(&c.n_configs)
                 && (1..=obstadiff_sim::trials::TRAIN_POSES_PER_CONFIG)
                     .contains(&c.poses_per_config)
-                && c.max_attempts >= 1,
-            "collect.n_configs must be 1..={}, collect.poses_per_config 1..={}, collect.max_attempts ≥ 1",
+                && c.max_attempts >= 1
+                && (1..=10).contains(&c.draws_per_scene)
+                && (0.0..=0.1).contains(&c.disturbance_m)
+                && (0.0..=0.5).contains(&c.disturbance_rad),
+            "collect.n_configs must be 1..={}, collect.poses_per_config 1..={}, collect.max_attempts ≥ 1, collect.draws_per_scene 1..=10, \
+             collect.disturbance_m 0..=0.1, collect.disturbance_rad 0..=0.5",
             obstadiff_sim::trials::TRAIN_CONFIGS,
             obstadiff_sim::trials::TRAIN_POSES_PER_CONFIG
         );

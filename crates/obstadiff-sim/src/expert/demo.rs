@@ -6,7 +6,8 @@
 //!   exceeds [`DemoParams::joint_speed_fraction`] of the environment's velocity limit, plus
 //!   a small hand tremor that fades out before the goal. After the path the goal is held
 //!   until the tool is within tolerance. The last row is the settled frame with the goal as
-//!   its action.
+//!   its action. With noise injection ([`DemoParams::disturbance_m`]) the executed commands
+//!   drift off the plan while the recorded ones stay on it (`Disturbance`).
 //! - Interaction ([`interaction_demo`]): the arm is first driven (not recorded) to a
 //!   bottleneck pose perturbed by up to [`DemoParams::perturb_m`] /
 //!   [`DemoParams::perturb_rad`]; from there the tip moves straight towards the fruit
@@ -67,6 +68,11 @@ pub struct DemoParams {
     /// Largest perturbation of an interaction's start pose: metres per axis, radians.
     pub perturb_m: f64,
     pub perturb_rad: f64,
+    /// Largest offset per axis (metres) and rotation about each axis (radians) of the slow
+    /// [`Disturbance`] added to executed alignment commands; the recorded actions stay the
+    /// undisturbed ones. 0 = none.
+    pub disturbance_m: f64,
+    pub disturbance_rad: f64,
 }
 
 impl Default for DemoParams {
@@ -85,6 +91,8 @@ impl Default for DemoParams {
             interaction_speed_m_s: (0.03, 0.06),
             perturb_m: 0.01,
             perturb_rad: 0.04,
+            disturbance_m: 0.0,
+            disturbance_rad: 0.0,
         }
     }
 }
@@ -113,6 +121,10 @@ pub struct DemoInfo {
     pub contact_depth_m: f64,
     /// Final tool distance to the goal, metres (alignment).
     pub final_error_m: f64,
+    /// [`DemoParams::disturbance_m`] / `disturbance_rad` it was recorded with (0 for
+    /// interaction, which is never disturbed).
+    pub disturbance_m: f64,
+    pub disturbance_rad: f64,
 }
 
 /// A demonstration ready to append.
@@ -134,6 +146,8 @@ enum Reject {
 /// Records rows while stepping the environment and watches for forbidden events.
 struct Recorder {
     frames: Frames,
+    /// Moves the commands executed while recording (alignment only).
+    disturbance: Option<Disturbance>,
 }
 
 impl Recorder {
@@ -141,6 +155,7 @@ impl Recorder {
         let c = env.config();
         Recorder {
             frames: Frames::new(c.image_width, c.image_height),
+            disturbance: None,
         }
     }
 
@@ -296,7 +311,7 @@ fn time_parameterise(
     }
     let length = *s.last().unwrap_or(&0.0);
     let profile = SpeedProfile::random(length, p, rng);
-    let tremor = Tremor::random(p.tremor_m, rng);
+    let tremor = Wobble::random(p.tremor_m, TREMOR_HZ, rng);
     let mut out = Vec::new();
     let mut pos = 0.0;
     let mut t = 0.0;
@@ -325,24 +340,32 @@ fn time_parameterise(
     out
 }
 
-/// Hand tremor: a sum of slow sinusoids (0.5–3 Hz; faster ones alias at 10 Hz).
-struct Tremor {
+/// A random smooth offset: a sum of three sinusoids of random direction, frequency in
+/// `hz` and phase, each at most `amplitude / 3` per axis.
+struct Wobble {
     waves: Vec<(V3, f64, f64)>,
 }
 
-impl Tremor {
-    fn random(amplitude: f64, rng: &mut ChaCha8Rng) -> Self {
+/// Hand tremor: 0.5–3 Hz (faster ones alias at 10 Hz).
+const TREMOR_HZ: (f64, f64) = (0.5, 3.0);
+
+/// The disturbance of [`DemoParams::disturbance_m`]: 0.1–0.4 Hz, slow enough that the arm
+/// follows it and drifts centimetres off the path as a policy's own errors make it drift.
+const DISTURBANCE_HZ: (f64, f64) = (0.1, 0.4);
+
+impl Wobble {
+    fn random(amplitude: f64, hz: (f64, f64), rng: &mut ChaCha8Rng) -> Self {
         let waves = (0..3)
             .map(|_| {
                 let dir = V3::from_fn(|_, _| rng.random_range(-1.0..1.0));
                 (
                     dir * (amplitude / 3.0),
-                    rng.random_range(0.5..3.0),
+                    rng.random_range(hz.0..hz.1),
                     rng.random_range(0.0..std::f64::consts::TAU),
                 )
             })
             .collect();
-        Tremor { waves }
+        Wobble { waves }
     }
 
     fn at(&self, t: f64) -> V3 {
@@ -350,6 +373,46 @@ impl Tremor {
             .iter()
             .map(|(a, f, ph)| a * (std::f64::consts::TAU * f * t + ph).sin())
             .sum()
+    }
+}
+
+/// Noise injected while an alignment demonstration is recorded (DART, Laskey et al.
+/// 2017): the environment executes each planned command moved by a slow random offset and
+/// rotation, the recorded action is the planned command. The observations then show the
+/// arm off its path and the labels lead back onto it — the corrections a policy needs once
+/// its own errors have carried it off the demonstrated paths, which clean demonstrations
+/// never show. It ramps in over the first second (the arm starts at home, as at test time)
+/// and fades out over the last [`DISTURBANCE_FADE`] of the commands, so that the slide into
+/// the bottleneck stays clean; the goal is held undisturbed while the tool settles.
+struct Disturbance {
+    offset: Wobble,
+    rotation: Wobble,
+}
+
+/// Fraction of the commands at the end of a path over which the disturbance fades out.
+const DISTURBANCE_FADE: f64 = 0.2;
+
+impl Disturbance {
+    /// Drawn from its own generator (seeded by the attempt's seed), so that the planned
+    /// path and its timing are those of the undisturbed demonstration with that seed.
+    fn random(p: &DemoParams, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(splitmix64(seed ^ 0xd157_u64));
+        Disturbance {
+            offset: Wobble::random(p.disturbance_m, DISTURBANCE_HZ, &mut rng),
+            rotation: Wobble::random(p.disturbance_rad, DISTURBANCE_HZ, &mut rng),
+        }
+    }
+
+    /// Command `i` of `n` (at the control period `dt`) as executed.
+    fn apply(&self, cmd: &Pose, i: usize, n: usize, dt: f64) -> Pose {
+        let t = i as f64 * dt;
+        let ramp = t.min(1.0);
+        let fade = ((n - i) as f64 / (DISTURBANCE_FADE * n as f64).max(1.0)).clamp(0.0, 1.0);
+        let w = ramp * fade;
+        Pose::new(
+            cmd.position + self.offset.at(t) * w,
+            nalgebra::UnitQuaternion::from_scaled_axis(self.rotation.at(t) * w) * cmd.rotation,
+        )
     }
 }
 
@@ -380,6 +443,7 @@ fn drive(
         return Ok(Err(Reject::NoPath));
     };
     let commands = time_parameterise(&path, env, p, rng);
+    let dt = 1.0 / env.config().control_rate_hz;
     let settled = |o: &Observation| {
         o.ee_pose.distance(goal) <= p.goal_tolerance_m
             && o.ee_pose.angle_to(goal) <= p.goal_tolerance_rad
@@ -400,11 +464,19 @@ fn drive(
         // Executed as it is stored (one quaternion sign), so a replay of the stored actions
         // reproduces the demonstration exactly.
         let cmd = Pose::from_vec7(&cmd.canonical_to(&obs.ee_pose).to_vec7())?;
-        i += 1;
         if let Some(r) = rec.as_deref_mut() {
             r.push(&obs, &cmd)?;
         }
-        match step(env, &cmd, contact)? {
+        let disturbance = rec.as_deref().and_then(|r| r.disturbance.as_ref());
+        let executed = match disturbance {
+            Some(d) if i < commands.len() => {
+                let moved = d.apply(&cmd, i, commands.len(), dt);
+                Pose::from_vec7(&moved.canonical_to(&obs.ee_pose).to_vec7())?
+            }
+            _ => cmd,
+        };
+        i += 1;
+        match step(env, &executed, contact)? {
             Some((o, false)) => obs = o,
             _ => return Ok(Err(Reject::Execution)),
         }
@@ -530,6 +602,9 @@ pub fn alignment_demo(
         let mut rng = ChaCha8Rng::seed_from_u64(s);
         let obs = env.reset(trial)?;
         let mut rec = Recorder::new(&env);
+        if p.disturbance_m > 0.0 || p.disturbance_rad > 0.0 {
+            rec.disturbance = Some(Disturbance::random(p, s));
+        }
         let mut contact = Contact::new(false);
         match drive(
             &mut env,
@@ -560,6 +635,8 @@ pub fn alignment_demo(
                         min_clearance_m: contact.min_clearance,
                         contact_depth_m: contact.max_depth,
                         final_error_m: last.ee_pose.distance(&b.pose),
+                        disturbance_m: p.disturbance_m,
+                        disturbance_rad: p.disturbance_rad,
                     },
                     planner: counts(failures, attempt + 1),
                     g0: None,
@@ -638,6 +715,8 @@ pub fn interaction_demo(
                     min_clearance_m: contact.min_clearance,
                     contact_depth_m: contact.max_depth,
                     final_error_m: 0.0,
+                    disturbance_m: 0.0,
+                    disturbance_rad: 0.0,
                 },
                 planner: counts(failures, attempt + 1),
                 g0: Some(g0),
@@ -677,7 +756,7 @@ fn approach(
         length,
         hesitation: None,
     };
-    let tremor = Tremor::random(p.tremor_m, rng);
+    let tremor = Wobble::random(p.tremor_m, TREMOR_HZ, rng);
     let (mut s, mut t) = (0.0, 0.0);
     // Past the end of the path the aim point stays commanded while the arm catches up.
     for _ in 0..((length / p.min_speed_m_s / dt) as usize + p.settle_steps) {
@@ -806,6 +885,58 @@ mod tests {
             let again = alignment_demo(&sim, trial, b, 11 + i as u64, &p).unwrap();
             assert_eq!(again.frames.action, f.action);
         }
+    }
+
+    /// With noise injection the arm is driven off the planned path by up to the
+    /// disturbance while the recorded actions stay the planned commands: the same as the
+    /// undisturbed demonstration's with that seed until the goal is held.
+    #[test]
+    fn disturbed_demos_record_the_planned_commands_and_drift_off_them() {
+        let sim = tiny();
+        let clean = DemoParams::default();
+        let noisy = DemoParams {
+            disturbance_m: 0.02,
+            disturbance_rad: 0.05,
+            ..clean.clone()
+        };
+        let (mut largest, mut compared) = (0.0_f64, 0);
+        for (i, (trial, b)) in scenes_with_bottleneck(4, sim.greenhouse_seed)
+            .iter()
+            .enumerate()
+        {
+            let seed = 11 + i as u64;
+            // About half of all attempts are rejected, disturbed or not (measured over 12
+            // scenes × 4 seeds: 25/48 clean, 22–25/48 with 1–5 cm); a scene whose
+            // demonstrator gives up, or that takes another attempt (another plan) with the
+            // disturbance, is not compared.
+            let (Ok(d), Ok(c)) = (
+                alignment_demo(&sim, trial, b, seed, &noisy),
+                alignment_demo(&sim, trial, b, seed, &clean),
+            ) else {
+                continue;
+            };
+            assert_eq!((d.info.disturbance_m, d.info.disturbance_rad), (0.02, 0.05));
+            if d.info.attempts != c.info.attempts {
+                continue;
+            }
+            compared += 1;
+            // The path's commands (the last one aside: the goal-holding starts there).
+            let n = c.frames.len().min(d.frames.len()) - 2;
+            let path = |f: &Frames| f.action[..n].to_vec();
+            assert_eq!(path(&d.frames), path(&c.frames), "{}", trial.id);
+            // The observed tool is off the clean execution's by the disturbance (plus the
+            // arm's lag behind it), and ends at the bottleneck all the same.
+            for t in 0..n {
+                let at = Pose::from_vec7(&d.frames.ee_pose[t]).unwrap();
+                let clean_at = Pose::from_vec7(&c.frames.ee_pose[t]).unwrap();
+                largest = largest.max(at.distance(&clean_at));
+                assert!(at.distance(&clean_at) < 0.06, "{}: row {t}", trial.id);
+            }
+            let last = Pose::from_vec7(d.frames.ee_pose.last().unwrap()).unwrap();
+            assert!(last.distance(&b.pose) <= noisy.goal_tolerance_m);
+        }
+        assert!(compared >= 2, "{compared} scenes compared");
+        assert!(largest > 0.005, "largest drift {largest} m");
     }
 
     /// On tpg:0 most plans (17 of 20 seeds) bring the arm to the bottleneck with an elbow
