@@ -44,6 +44,14 @@ pub struct TrialOutcome {
     pub min_clearance_m: Option<f64>,
     /// Mean policy inference time per re-plan, milliseconds.
     pub mean_inference_ms: Option<f64>,
+    /// Where the switch fired, against the scene's bottleneck pose (the demonstrations'
+    /// goal) where the environment knows one (simulation): tool distance, millimetres, and
+    /// rotation angle, degrees. Shows whether the alignment reached the pose the replay
+    /// library was recorded from.
+    #[serde(default)]
+    pub bottleneck_offset_mm: Option<f64>,
+    #[serde(default)]
+    pub bottleneck_angle_deg: Option<f64>,
 }
 
 /// `S(x)` of one sequence; `None` with fewer than 3 samples.
@@ -171,6 +179,8 @@ mod tests {
             replay_entry: None,
             min_clearance_m: None,
             mean_inference_ms: None,
+            bottleneck_offset_mm: None,
+            bottleneck_angle_deg: None,
         }
     }
 

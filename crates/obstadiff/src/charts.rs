@@ -207,6 +207,8 @@ mod tests {
             replay_entry: None,
             min_clearance_m: None,
             mean_inference_ms: None,
+            bottleneck_offset_mm: None,
+            bottleneck_angle_deg: None,
         };
         let s = vec![
             summarize("obstadiff", &[t("tpg", true), t("olg", false)]),

@@ -13,13 +13,14 @@ use anyhow::{Context, Result};
 use image::{Rgb, RgbImage, imageops};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Vector3;
-use obstadiff_core::ReplayLibrary;
 use obstadiff_core::env::{Environment, Event, Setting, TrialId};
 use obstadiff_core::metrics::{Summary, TrialOutcome, summarize};
 use obstadiff_core::policy::Policy;
+use obstadiff_core::{Pose, ReplayLibrary};
 use obstadiff_sim::detector::SimDetector;
+use obstadiff_sim::expert::bottleneck;
 use obstadiff_sim::scene::Variety;
-use obstadiff_sim::{GreenhouseEnv, Trial, World};
+use obstadiff_sim::{GreenhouseEnv, Sawyer, Trial, World};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -206,7 +207,26 @@ where
         .world()
         .cloned()
         .context("the simulator lost its episode")?;
-    Ok((log.outcome(id.setting.name(), id.index), log, world))
+    let mut outcome = log.outcome(id.setting.name(), id.index);
+    let switch_pose = log
+        .switch_step
+        .and_then(|k| log.steps.get(k))
+        .map(|s| s.ee_pose);
+    if let Some((mm, deg)) = switch_pose.and_then(|at| bottleneck_offset(&world, &at)) {
+        outcome.bottleneck_offset_mm = Some(mm);
+        outcome.bottleneck_angle_deg = Some(deg);
+    }
+    Ok((outcome, log, world))
+}
+
+/// How far `at` is from the bottleneck pose of the scene in `world` (the pose its
+/// demonstrations end at): millimetres, degrees; `None` if the scene has none.
+fn bottleneck_offset(world: &World, at: &Pose) -> Option<(f64, f64)> {
+    let b = bottleneck(world, &Sawyer::new())?;
+    Some((
+        1000.0 * at.distance(&b.pose),
+        at.angle_to(&b.pose).to_degrees(),
+    ))
 }
 
 /// Top and side views of the executed end-effector path, steps with an obstacle contact
@@ -290,6 +310,21 @@ mod tests {
     }
 
     #[test]
+    fn switch_pose_is_measured_against_the_scene_bottleneck() {
+        let t = obstadiff_sim::trial("tpg:0".parse().unwrap(), 2025).unwrap();
+        let world = World::new(t.scene());
+        let b = bottleneck(&world, &Sawyer::new()).unwrap();
+        let (mm, deg) = bottleneck_offset(&world, &b.pose).unwrap();
+        assert!(mm < 1e-9 && deg < 1e-6, "{mm} mm, {deg}°");
+        let mut off = b.pose;
+        off.position.x += 0.03;
+        off.rotation = nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1) * off.rotation;
+        let (mm, deg) = bottleneck_offset(&world, &off).unwrap();
+        assert!((mm - 30.0).abs() < 1e-9, "{mm} mm");
+        assert!((deg - 0.1_f64.to_degrees()).abs() < 1e-6, "{deg}°");
+    }
+
+    #[test]
     fn evaluation_writes_results_and_reuses_finished_trials() {
         let cfg = Config::load("quick", &["sim.episode_timeout_s=0.5".into()]).unwrap();
         let out = std::env::temp_dir().join(format!("obstadiff-eval-{}", std::process::id()));
@@ -365,6 +400,8 @@ mod tests {
         let reasons: Vec<_> = outcomes.iter().map(|o| o.violation.as_deref()).collect();
         assert_eq!(reasons, [Some("timeout"), Some("no_plan")]);
         assert!(outcomes.iter().all(|o| !o.success && !o.collision));
+        // No switch, no switch pose to measure.
+        assert!(outcomes.iter().all(|o| o.bottleneck_offset_mm.is_none()));
         assert_eq!(trial_ids(&Setting::EVAL, None).len(), 61);
         assert_eq!(trial_ids(&[Setting::Tag], Some(3)).len(), 3);
     }

@@ -144,6 +144,8 @@ impl EpisodeLog {
             min_clearance_m: clearance,
             mean_inference_ms: (!inference.is_empty())
                 .then(|| inference.iter().sum::<f64>() / inference.len() as f64),
+            bottleneck_offset_mm: None,
+            bottleneck_angle_deg: None,
         }
     }
 }
