@@ -159,10 +159,15 @@ impl Job {
         }
     }
 
-    /// Whether a recorded scene is one this job may have recorded.
-    fn may_record(&self, id: &serde_json::Value) -> bool {
+    /// Whether a recorded manifest scene is one this job may have recorded (episodes from
+    /// before `target_draw` existed are draw 0).
+    fn may_record(&self, scene: &serde_json::Value) -> bool {
+        let id = &scene["trial"];
         match self {
-            Job::Alignment { trial, .. } => *id == json!(trial.id.to_string()),
+            Job::Alignment { trial, draw, .. } => {
+                *id == json!(trial.id.to_string())
+                    && scene["target_draw"].as_u64().unwrap_or(0) == *draw as u64
+            }
             Job::Interaction { candidates, .. } => candidates
                 .iter()
                 .any(|(t, _)| *id == json!(t.id.to_string())),
@@ -260,10 +265,7 @@ fn plan(cfg: &Config) -> Result<Plan> {
 fn resume_point(committed: &[serde_json::Value], jobs: &[Job], dir: &Path) -> Result<usize> {
     let mut next = 0;
     for scene in committed {
-        let Some(k) = jobs[next..]
-            .iter()
-            .position(|j| j.may_record(&scene["trial"]))
-        else {
+        let Some(k) = jobs[next..].iter().position(|j| j.may_record(scene)) else {
             bail!(
                 "{}: the episodes already collected there do not match this [collect] \
                  configuration (configs, poses or replay count changed); use another --out",
@@ -276,21 +278,31 @@ fn resume_point(committed: &[serde_json::Value], jobs: &[Job], dir: &Path) -> Re
 }
 
 /// Refuses to continue a dataset whose alignment episodes were recorded with another
-/// disturbance (episodes from before the setting existed were recorded without one).
-fn check_disturbance(committed: &[serde_json::Value], cfg: &Config, dir: &Path) -> Result<()> {
-    let want = (cfg.collect.disturbance_m, cfg.collect.disturbance_rad);
+/// disturbance or another number of draws per scene (episodes from before these settings
+/// existed were recorded without a disturbance, one draw per scene).
+fn check_settings(committed: &[serde_json::Value], cfg: &Config, dir: &Path) -> Result<()> {
+    let c = &cfg.collect;
+    let want = (c.disturbance_m, c.disturbance_rad, c.draws_per_scene as u64);
     for scene in committed {
         let field = |k: &str| scene.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
-        let found = (field("disturbance_m"), field("disturbance_rad"));
+        let draws = scene.get("draws_per_scene").and_then(|v| v.as_u64());
+        let found = (
+            field("disturbance_m"),
+            field("disturbance_rad"),
+            draws.unwrap_or(1),
+        );
         if found != want {
             bail!(
                 "{}: its episodes were recorded with collect.disturbance_m = {}, \
-                 disturbance_rad = {}; cannot continue it with {} and {}; use another --out",
+                 disturbance_rad = {}, draws_per_scene = {}; cannot continue it with {}, {}, \
+                 {}; use another --out",
                 dir.display(),
                 found.0,
                 found.1,
+                found.2,
                 want.0,
-                want.1
+                want.1,
+                want.2
             );
         }
     }
@@ -343,7 +355,7 @@ pub fn collect(
         skipped,
     } = plan(cfg)?;
     let m = writer.manifest();
-    check_disturbance(&m.scenes, cfg, out)?;
+    check_settings(&m.scenes, cfg, out)?;
     let align_from = resume_point(&m.scenes, &align, out)?;
     let inter_from = resume_point(&m.replay_scenes, &inter, out)?;
     let counts = m.counts;
@@ -446,11 +458,11 @@ pub fn collect(
                     match (demo, &todo[written]) {
                         (None, _) => summary.given_up += 1,
                         (Some(demo), job @ Job::Alignment { .. }) => {
-                            append(&mut writer, job, demo)?;
+                            append(&mut writer, job, demo, collect_cfg)?;
                             summary.new_episodes += 1;
                         }
                         (Some(demo), job @ Job::Interaction { .. }) => {
-                            append(&mut writer, job, demo)?;
+                            append(&mut writer, job, demo, collect_cfg)?;
                             summary.new_replay += 1;
                         }
                     }
@@ -483,12 +495,18 @@ pub fn collect(
     Ok(summary)
 }
 
-fn append(writer: &mut DatasetWriter, job: &Job, recorded: Recorded) -> Result<()> {
+fn append(
+    writer: &mut DatasetWriter,
+    job: &Job,
+    recorded: Recorded,
+    c: &CollectConfig,
+) -> Result<()> {
     let Recorded { demo, redraws } = recorded;
     let mut scene = json!(demo.info);
     match (job, demo.g0) {
         (Job::Alignment { draw, .. }, _) => {
             scene["target_draw"] = json!(draw);
+            scene["draws_per_scene"] = json!(c.draws_per_scene);
             scene["target_redraws"] = json!(redraws);
             writer.append_episode(&demo.frames, scene, demo.planner)?
         }
@@ -585,6 +603,11 @@ mod tests {
         noisy.collect.disturbance_m = 0.02;
         let err = collect(&noisy, &out, false, None).unwrap_err();
         assert!(err.to_string().contains("disturbance_m = 0"), "{err}");
+        // So would continuing it with more draws per scene.
+        let mut more = cfg.clone();
+        more.collect.draws_per_scene = 2;
+        let err = collect(&more, &out, false, None).unwrap_err();
+        assert!(err.to_string().contains("draws_per_scene = 1"), "{err}");
 
         // Every stored alignment demonstration, executed again, touches no obstacle and
         // ends at its bottleneck.
