@@ -277,33 +277,26 @@ fn resume_point(committed: &[serde_json::Value], jobs: &[Job], dir: &Path) -> Re
     Ok(next)
 }
 
-/// Refuses to continue a dataset whose alignment episodes were recorded with another
-/// disturbance or another number of draws per scene (episodes from before these settings
-/// existed were recorded without a disturbance, one draw per scene).
+/// Refuses to continue a dataset whose alignment episodes were recorded with other
+/// demonstrator settings (episodes from before a setting existed have its default).
 fn check_settings(committed: &[serde_json::Value], cfg: &Config, dir: &Path) -> Result<()> {
     let c = &cfg.collect;
-    let want = (c.disturbance_m, c.disturbance_rad, c.draws_per_scene as u64);
+    let settings = [
+        ("disturbance_m", c.disturbance_m, 0.0),
+        ("disturbance_rad", c.disturbance_rad, 0.0),
+        ("draws_per_scene", c.draws_per_scene as f64, 1.0),
+        ("plans_per_demo", c.plans_per_demo as f64, 1.0),
+    ];
     for scene in committed {
-        let field = |k: &str| scene.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
-        let draws = scene.get("draws_per_scene").and_then(|v| v.as_u64());
-        let found = (
-            field("disturbance_m"),
-            field("disturbance_rad"),
-            draws.unwrap_or(1),
-        );
-        if found != want {
-            bail!(
-                "{}: its episodes were recorded with collect.disturbance_m = {}, \
-                 disturbance_rad = {}, draws_per_scene = {}; cannot continue it with {}, {}, \
-                 {}; use another --out",
-                dir.display(),
-                found.0,
-                found.1,
-                found.2,
-                want.0,
-                want.1,
-                want.2
-            );
+        for (key, want, default) in settings {
+            let found = scene.get(key).and_then(|v| v.as_f64()).unwrap_or(default);
+            if found != want {
+                bail!(
+                    "{}: its episodes were recorded with collect.{key} = {found}; cannot \
+                     continue it with {want}; use another --out",
+                    dir.display()
+                );
+            }
         }
     }
     Ok(())
@@ -395,6 +388,7 @@ pub fn collect(
     }
     let params = DemoParams {
         max_attempts: cfg.collect.max_attempts,
+        plans_per_attempt: cfg.collect.plans_per_demo,
         disturbance_m: cfg.collect.disturbance_m,
         disturbance_rad: cfg.collect.disturbance_rad,
         ..DemoParams::default()
@@ -507,6 +501,7 @@ fn append(
         (Job::Alignment { draw, .. }, _) => {
             scene["target_draw"] = json!(draw);
             scene["draws_per_scene"] = json!(c.draws_per_scene);
+            scene["plans_per_demo"] = json!(c.plans_per_demo);
             scene["target_redraws"] = json!(redraws);
             writer.append_episode(&demo.frames, scene, demo.planner)?
         }

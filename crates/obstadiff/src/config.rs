@@ -70,6 +70,9 @@ pub struct CollectConfig {
     pub full_resolution: bool,
     /// Planning + execution attempts per demonstration before the collection fails.
     pub max_attempts: usize,
+    /// Plans per attempt, the shortest executed: two demonstrations of one scene then take
+    /// closer routes (the planner is randomised). 1 = the first plan found.
+    pub plans_per_demo: usize,
     /// Noise injection (DART): the largest offset per axis, metres, and rotation about
     /// each axis, radians, of a slow disturbance of the executed alignment commands; the
     /// recorded actions stay the planned ones, so the demonstrations show how to get back
@@ -88,6 +91,7 @@ impl Default for CollectConfig {
             seed: 0,
             full_resolution: false,
             max_attempts: 6,
+            plans_per_demo: 1,
             disturbance_m: 0.0,
             disturbance_rad: 0.0,
         }
@@ -167,9 +171,10 @@ impl Config {
                     .contains(&c.poses_per_config)
                 && c.max_attempts >= 1
                 && (1..=10).contains(&c.draws_per_scene)
+                && (1..=32).contains(&c.plans_per_demo)
                 && (0.0..=0.1).contains(&c.disturbance_m)
                 && (0.0..=0.5).contains(&c.disturbance_rad),
-            "collect.n_configs must be 1..={}, collect.poses_per_config 1..={}, collect.max_attempts ≥ 1, collect.draws_per_scene 1..=10, \
+            "collect.n_configs must be 1..={}, collect.poses_per_config 1..={}, collect.max_attempts ≥ 1, collect.draws_per_scene 1..=10, collect.plans_per_demo 1..=32, \
              collect.disturbance_m 0..=0.1, collect.disturbance_rad 0..=0.5",
             obstadiff_sim::trials::TRAIN_CONFIGS,
             obstadiff_sim::trials::TRAIN_POSES_PER_CONFIG

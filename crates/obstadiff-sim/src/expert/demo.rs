@@ -48,6 +48,10 @@ pub struct DemoParams {
     pub planner: PlannerParams,
     /// Planning + execution attempts per demonstration, each from a new seed.
     pub max_attempts: usize,
+    /// Plans made per attempt, the shortest kept (1 = the first found). The planner is
+    /// randomised, so two demonstrations of one scene take routes centimetres apart; the
+    /// shortest of several is closer to one route per scene.
+    pub plans_per_attempt: usize,
     /// Peak tool speed range of alignment, m/s.
     pub speed_m_s: (f64, f64),
     /// Tool acceleration range, m/s².
@@ -80,6 +84,7 @@ impl Default for DemoParams {
         DemoParams {
             planner: PlannerParams::default(),
             max_attempts: 6,
+            plans_per_attempt: 1,
             speed_m_s: (0.08, 0.16),
             accel_m_s2: (0.10, 0.30),
             min_speed_m_s: 0.015,
@@ -437,7 +442,10 @@ fn drive(
             ik: IkParams::default(),
             params: &p.planner,
         };
-        plan(&checker, &q0, &start, goal, rng)
+        let w = p.planner.rotation_weight;
+        (0..p.plans_per_attempt.max(1))
+            .filter_map(|_| plan(&checker, &q0, &start, goal, rng))
+            .min_by(|a, b| a.length(w).total_cmp(&b.length(w)))
     };
     let Some(path) = path else {
         return Ok(Err(Reject::NoPath));
@@ -937,6 +945,54 @@ mod tests {
         }
         assert!(compared >= 2, "{compared} scenes compared");
         assert!(largest > 0.005, "largest drift {largest} m");
+    }
+
+    /// The shortest of several plans: its first plan is the single-plan demonstration's,
+    /// so the recorded path is never longer (beyond the tremor) and usually shorter.
+    #[test]
+    fn several_plans_per_attempt_keep_the_shortest_route() {
+        let sim = tiny();
+        let one = DemoParams::default();
+        let four = DemoParams {
+            plans_per_attempt: 4,
+            ..one.clone()
+        };
+        let length = |f: &Frames| -> f64 {
+            f.action
+                .windows(2)
+                .map(|w| {
+                    let (a, b) = (
+                        Pose::from_vec7(&w[0]).unwrap(),
+                        Pose::from_vec7(&w[1]).unwrap(),
+                    );
+                    a.distance(&b)
+                })
+                .sum()
+        };
+        let (mut compared, mut shorter) = (0, 0);
+        for (trial, b) in scenes_with_bottleneck(4, sim.greenhouse_seed) {
+            let (Ok(a), Ok(c)) = (
+                alignment_demo(&sim, &trial, &b, 3, &one),
+                alignment_demo(&sim, &trial, &b, 3, &four),
+            ) else {
+                continue;
+            };
+            if a.info.attempts != 1 || c.info.attempts != 1 {
+                continue;
+            }
+            compared += 1;
+            let (la, lc) = (length(&a.frames), length(&c.frames));
+            assert!(
+                lc <= la + 0.01,
+                "{}: {lc} m with four plans, {la} m with one",
+                trial.id
+            );
+            shorter += usize::from(lc < la - 0.01);
+        }
+        assert!(
+            compared >= 2 && shorter >= 1,
+            "{compared} compared, {shorter} shorter"
+        );
     }
 
     /// On tpg:0 most plans (17 of 20 seeds) bring the arm to the bottleneck with an elbow

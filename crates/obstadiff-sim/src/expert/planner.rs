@@ -84,6 +84,16 @@ pub struct PlannedPath {
     pub min_clearance: f64,
 }
 
+impl PlannedPath {
+    /// Length in metres of [`pose_distance`].
+    pub fn length(&self, rotation_weight: f64) -> f64 {
+        self.poses
+            .windows(2)
+            .map(|w| pose_distance(&w[0], &w[1], rotation_weight))
+            .sum()
+    }
+}
+
 /// Collision and IK checks along tool paths in one world.
 pub struct Checker<'a> {
     pub world: &'a World,
