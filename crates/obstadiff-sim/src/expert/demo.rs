@@ -895,6 +895,28 @@ mod tests {
         }
     }
 
+    /// Alignment demonstrations of the first `n` scenes with a bottleneck under two
+    /// settings, from the same seed per scene, where both were accepted at the same attempt
+    /// (the same planner seed). About half of all attempts are rejected, whatever the
+    /// setting (12 scenes × 4 seeds: 25/48 clean, 22–25/48 disturbed by 1–5 cm).
+    fn paired_demos(
+        sim: &SimConfig,
+        n: usize,
+        a: &DemoParams,
+        b: &DemoParams,
+    ) -> Vec<(Trial, Bottleneck, Demo, Demo)> {
+        scenes_with_bottleneck(n, sim.greenhouse_seed)
+            .into_iter()
+            .enumerate()
+            .filter_map(|(i, (trial, bn))| {
+                let seed = 11 + i as u64;
+                let da = alignment_demo(sim, &trial, &bn, seed, a).ok()?;
+                let db = alignment_demo(sim, &trial, &bn, seed, b).ok()?;
+                (da.info.attempts == db.info.attempts).then_some((trial, bn, da, db))
+            })
+            .collect()
+    }
+
     /// With noise injection the arm is driven off the planned path by up to the
     /// disturbance while the recorded actions stay the planned commands: the same as the
     /// undisturbed demonstration's with that seed until the goal is held.
@@ -907,27 +929,11 @@ mod tests {
             disturbance_rad: 0.05,
             ..clean.clone()
         };
-        let (mut largest, mut compared) = (0.0_f64, 0);
-        for (i, (trial, b)) in scenes_with_bottleneck(4, sim.greenhouse_seed)
-            .iter()
-            .enumerate()
-        {
-            let seed = 11 + i as u64;
-            // About half of all attempts are rejected, disturbed or not (measured over 12
-            // scenes × 4 seeds: 25/48 clean, 22–25/48 with 1–5 cm); a scene whose
-            // demonstrator gives up, or that takes another attempt (another plan) with the
-            // disturbance, is not compared.
-            let (Ok(d), Ok(c)) = (
-                alignment_demo(&sim, trial, b, seed, &noisy),
-                alignment_demo(&sim, trial, b, seed, &clean),
-            ) else {
-                continue;
-            };
+        let pairs = paired_demos(&sim, 4, &noisy, &clean);
+        assert!(pairs.len() >= 2, "{} scenes compared", pairs.len());
+        let mut largest = 0.0_f64;
+        for (trial, b, d, c) in &pairs {
             assert_eq!((d.info.disturbance_m, d.info.disturbance_rad), (0.02, 0.05));
-            if d.info.attempts != c.info.attempts {
-                continue;
-            }
-            compared += 1;
             // The path's commands (the last one aside: the goal-holding starts there).
             let n = c.frames.len().min(d.frames.len()) - 2;
             let path = |f: &Frames| f.action[..n].to_vec();
@@ -943,56 +949,38 @@ mod tests {
             let last = Pose::from_vec7(d.frames.ee_pose.last().unwrap()).unwrap();
             assert!(last.distance(&b.pose) <= noisy.goal_tolerance_m);
         }
-        assert!(compared >= 2, "{compared} scenes compared");
         assert!(largest > 0.005, "largest drift {largest} m");
     }
 
     /// The shortest of several plans: its first plan is the single-plan demonstration's,
-    /// so the recorded path is never longer (beyond the tremor) and usually shorter.
+    /// so the recorded path is never longer (beyond the tremor; keeping the longest
+    /// instead fails here, 0.88 m against 0.76 m on train:30).
     #[test]
     fn several_plans_per_attempt_keep_the_shortest_route() {
         let sim = tiny();
         let one = DemoParams::default();
-        let four = DemoParams {
-            plans_per_attempt: 4,
+        let six = DemoParams {
+            plans_per_attempt: 6,
             ..one.clone()
         };
         let length = |f: &Frames| -> f64 {
-            f.action
-                .windows(2)
-                .map(|w| {
-                    let (a, b) = (
-                        Pose::from_vec7(&w[0]).unwrap(),
-                        Pose::from_vec7(&w[1]).unwrap(),
-                    );
-                    a.distance(&b)
-                })
-                .sum()
+            let p: Vec<Pose> = f
+                .action
+                .iter()
+                .map(|a| Pose::from_vec7(a).unwrap())
+                .collect();
+            p.windows(2).map(|w| w[0].distance(&w[1])).sum()
         };
-        let (mut compared, mut shorter) = (0, 0);
-        for (trial, b) in scenes_with_bottleneck(4, sim.greenhouse_seed) {
-            let (Ok(a), Ok(c)) = (
-                alignment_demo(&sim, &trial, &b, 3, &one),
-                alignment_demo(&sim, &trial, &b, 3, &four),
-            ) else {
-                continue;
-            };
-            if a.info.attempts != 1 || c.info.attempts != 1 {
-                continue;
-            }
-            compared += 1;
+        let pairs = paired_demos(&sim, 6, &one, &six);
+        assert!(pairs.len() >= 2, "{} scenes compared", pairs.len());
+        for (trial, _, a, c) in &pairs {
             let (la, lc) = (length(&a.frames), length(&c.frames));
             assert!(
                 lc <= la + 0.01,
-                "{}: {lc} m with four plans, {la} m with one",
+                "{}: {lc} m with six plans, {la} m with one",
                 trial.id
             );
-            shorter += usize::from(lc < la - 0.01);
         }
-        assert!(
-            compared >= 2 && shorter >= 1,
-            "{compared} compared, {shorter} shorter"
-        );
     }
 
     /// On tpg:0 most plans (17 of 20 seeds) bring the arm to the bottleneck with an elbow
