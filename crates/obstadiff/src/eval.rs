@@ -212,7 +212,9 @@ where
         .switch_step
         .and_then(|k| log.steps.get(k))
         .map(|s| s.ee_pose);
-    if let Some((mm, deg)) = switch_pose.and_then(|at| bottleneck_offset(&world, &at)) {
+    // Against the scene as built, where the demonstrator and the expert search it.
+    let offset = switch_pose.and_then(|at| bottleneck_offset(&World::new(trial.scene()), &at));
+    if let Some((mm, deg)) = offset {
         outcome.bottleneck_offset_mm = Some(mm);
         outcome.bottleneck_angle_deg = Some(deg);
     }
