@@ -277,20 +277,25 @@ fn resume_point(committed: &[serde_json::Value], jobs: &[Job], dir: &Path) -> Re
     Ok(next)
 }
 
+/// The demonstrator settings every alignment scene of the manifest records: key, value
+/// in `c`, and the value of episodes recorded before the setting existed.
+fn demonstrator_settings(c: &CollectConfig) -> [(&'static str, serde_json::Value, f64); 4] {
+    [
+        ("disturbance_m", json!(c.disturbance_m), 0.0),
+        ("disturbance_rad", json!(c.disturbance_rad), 0.0),
+        ("draws_per_scene", json!(c.draws_per_scene), 1.0),
+        ("plans_per_demo", json!(c.plans_per_demo), 1.0),
+    ]
+}
+
 /// Refuses to continue a dataset whose alignment episodes were recorded with other
-/// demonstrator settings (episodes from before a setting existed have its default).
+/// [`demonstrator_settings`].
 fn check_settings(committed: &[serde_json::Value], cfg: &Config, dir: &Path) -> Result<()> {
-    let c = &cfg.collect;
-    let settings = [
-        ("disturbance_m", c.disturbance_m, 0.0),
-        ("disturbance_rad", c.disturbance_rad, 0.0),
-        ("draws_per_scene", c.draws_per_scene as f64, 1.0),
-        ("plans_per_demo", c.plans_per_demo as f64, 1.0),
-    ];
+    let settings = demonstrator_settings(&cfg.collect);
     for scene in committed {
-        for (key, want, default) in settings {
-            let found = scene.get(key).and_then(|v| v.as_f64()).unwrap_or(default);
-            if found != want {
+        for (key, want, default) in &settings {
+            let found = scene.get(*key).and_then(|v| v.as_f64()).unwrap_or(*default);
+            if Some(found) != want.as_f64() {
                 bail!(
                     "{}: its episodes were recorded with collect.{key} = {found}; cannot \
                      continue it with {want}; use another --out",
@@ -500,8 +505,9 @@ fn append(
     match (job, demo.g0) {
         (Job::Alignment { draw, .. }, _) => {
             scene["target_draw"] = json!(draw);
-            scene["draws_per_scene"] = json!(c.draws_per_scene);
-            scene["plans_per_demo"] = json!(c.plans_per_demo);
+            for (key, value, _) in demonstrator_settings(c) {
+                scene[key] = value;
+            }
             scene["target_redraws"] = json!(redraws);
             writer.append_episode(&demo.frames, scene, demo.planner)?
         }
@@ -561,13 +567,14 @@ mod tests {
                 assert_eq!(t.id, own.id);
                 assert_eq!(t.spec.layout, own.spec.layout, "{scene:?} draw {draw}");
             }
-            let mut targets: Vec<_> = draws.iter().map(|(_, t)| t.spec.target.position).collect();
-            targets.dedup();
-            assert_eq!(
-                targets.len(),
-                draws.len(),
-                "{scene:?}: a target pose repeats"
-            );
+            for (i, (_, a)) in draws.iter().enumerate() {
+                for (_, b) in &draws[i + 1..] {
+                    assert_ne!(
+                        a.spec.target.position, b.spec.target.position,
+                        "{scene:?}: a target pose repeats"
+                    );
+                }
+            }
         }
     }
 
@@ -614,6 +621,12 @@ mod tests {
             .map(|s| s["target_redraws"].as_u64().unwrap())
             .sum();
         assert_eq!(redraws, second.redraws);
+        for scene in &m.scenes {
+            assert_eq!(
+                (&scene["disturbance_m"], &scene["plans_per_demo"]),
+                (&json!(0.0), &json!(1))
+            );
+        }
         for ep in 0..ds.n_episodes() {
             let f = ds.read_episodes(ep..ep + 1).unwrap();
             let spec: SceneSpec = serde_json::from_value(m.scenes[ep]["spec"].clone()).unwrap();

@@ -126,10 +126,6 @@ pub struct DemoInfo {
     pub contact_depth_m: f64,
     /// Final tool distance to the goal, metres (alignment).
     pub final_error_m: f64,
-    /// [`DemoParams::disturbance_m`] / `disturbance_rad` it was recorded with (0 for
-    /// interaction, which is never disturbed).
-    pub disturbance_m: f64,
-    pub disturbance_rad: f64,
 }
 
 /// A demonstration ready to append.
@@ -643,8 +639,6 @@ pub fn alignment_demo(
                         min_clearance_m: contact.min_clearance,
                         contact_depth_m: contact.max_depth,
                         final_error_m: last.ee_pose.distance(&b.pose),
-                        disturbance_m: p.disturbance_m,
-                        disturbance_rad: p.disturbance_rad,
                     },
                     planner: counts(failures, attempt + 1),
                     g0: None,
@@ -723,8 +717,6 @@ pub fn interaction_demo(
                     min_clearance_m: contact.min_clearance,
                     contact_depth_m: contact.max_depth,
                     final_error_m: 0.0,
-                    disturbance_m: 0.0,
-                    disturbance_rad: 0.0,
                 },
                 planner: counts(failures, attempt + 1),
                 g0: Some(g0),
@@ -933,7 +925,6 @@ mod tests {
         assert!(pairs.len() >= 2, "{} scenes compared", pairs.len());
         let mut largest = 0.0_f64;
         for (trial, b, d, c) in &pairs {
-            assert_eq!((d.info.disturbance_m, d.info.disturbance_rad), (0.02, 0.05));
             // The path's commands (the last one aside: the goal-holding starts there).
             let n = c.frames.len().min(d.frames.len()) - 2;
             let path = |f: &Frames| f.action[..n].to_vec();
