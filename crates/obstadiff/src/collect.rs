@@ -540,6 +540,12 @@ mod tests {
             "collect.n_configs=1",
             "collect.poses_per_config=4",
             "collect.n_replay=2",
+            // The clean demonstrator (the quick preset draws 3 × 6 noisy plans): these
+            // tests count demonstrations per scene and turn each option on themselves.
+            "collect.draws_per_scene=1",
+            "collect.plans_per_demo=1",
+            "collect.disturbance_m=0.0",
+            "collect.disturbance_rad=0.0",
         ];
         Config::load("quick", &sets.map(String::from)).unwrap()
     }
