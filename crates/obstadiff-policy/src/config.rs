@@ -263,6 +263,12 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Draw the progress bar (it is hidden anyway when stderr is not a terminal).
     pub progress: bool,
+    /// Image augmentation: every training window's frames are moved by one random shift of
+    /// up to this many pixels per axis, borders repeated (DrQ's random shift); validation
+    /// and inference see the images as they are. 0 = none (Diffusion Policy's ResNet
+    /// methods crop instead, see `resnet`).
+    #[serde(default)]
+    pub shift_px: usize,
 }
 
 impl Default for TrainConfig {
@@ -285,6 +291,7 @@ impl Default for TrainConfig {
             patience: 0,
             seed: 0,
             progress: true,
+            shift_px: 0,
         }
     }
 }

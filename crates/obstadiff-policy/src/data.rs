@@ -158,6 +158,23 @@ impl TrainingSet {
         out.extend(self.image(i).iter().map(|&b| dequantize(b)));
     }
 
+    /// Appends frame `i`'s image moved by `(dy, dx)` pixels, decoded to `[0, 1]`: pixel
+    /// `(y, x)` shows the stored `(y − dy, x − dx)`, the border pixels repeated where that
+    /// falls outside (DrQ's random shift: replicate padding, then a crop back to `H × W`).
+    pub fn append_image_shifted(&self, i: usize, (dy, dx): (isize, isize), out: &mut Vec<f32>) {
+        if (dy, dx) == (0, 0) {
+            return self.append_image(i, out);
+        }
+        let (h, w) = (self.height as isize, self.width as isize);
+        let source = |p: isize, shift: isize, n: isize| (p - shift).clamp(0, n - 1) as usize;
+        for plane in self.image(i).chunks_exact(self.height * self.width) {
+            for y in 0..h {
+                let row = &plane[source(y, dy, h) * self.width..][..self.width];
+                out.extend((0..w).map(|x| dequantize(row[source(x, dx, w)])));
+            }
+        }
+    }
+
     pub fn ee_pose(&self, i: usize) -> &[f32; POSE_DIM] {
         &self.ee_poses[i]
     }
@@ -180,6 +197,27 @@ impl TrainingSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shifted_image_moves_its_pixels_and_repeats_the_border() {
+        // One frame of 4 channels × 2 × 3, value = (10·c + 3·y + x) / 255.
+        let tob: Vec<f32> = (0..4)
+            .flat_map(|c| (0..6).map(move |p| (10 * c + p) as f32 / 255.0))
+            .collect();
+        let set = TrainingSet::new(2, 3, tob, vec![[0.0; 7]], vec![[0.0; 7]], vec![1]).unwrap();
+        let bytes = |shift| {
+            let mut out = Vec::new();
+            set.append_image_shifted(0, shift, &mut out);
+            out.iter().map(|&v| quantize(v)).collect::<Vec<u8>>()
+        };
+        assert_eq!(bytes((0, 0)), set.image(0));
+        // Right by one: each row starts with its first pixel twice.
+        assert_eq!(&bytes((0, 1))[..6], &[0, 0, 1, 3, 3, 4]);
+        // Down by one and left by two, in the last channel: the top row twice, each row's
+        // last pixel repeated.
+        assert_eq!(&bytes((1, -2))[18..], &[32, 32, 32, 32, 32, 32]);
+        assert_eq!(&bytes((-1, 0))[6..12], &[13, 14, 15, 13, 14, 15]);
+    }
 
     #[test]
     fn shapes_are_validated() {

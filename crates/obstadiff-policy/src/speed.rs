@@ -226,6 +226,7 @@ impl TrainStepBench {
             policy: &self.config,
             normalizer: &self.normalizer,
             schedule: &self.schedule,
+            shift_px: 0,
         };
         let batch = batcher.batch(&self.sampler, &self.samples, &mut self.rng)?;
         let model = self

@@ -120,11 +120,14 @@ pub fn fit_normalizer(
 }
 
 /// Turns sampler windows into noised batches.
+#[derive(Clone, Copy)]
 pub(crate) struct Batcher<'a> {
     pub data: &'a TrainingSet,
     pub policy: &'a PolicyConfig,
     pub normalizer: &'a Normalizer,
     pub schedule: &'a NoiseSchedule,
+    /// Largest random shift of a window's images per axis (`train.shift_px`); 0 = none.
+    pub shift_px: usize,
 }
 
 impl Batcher<'_> {
@@ -148,10 +151,18 @@ impl Batcher<'_> {
             noise: Vec::with_capacity(samples.len() * h * POSE_DIM),
             timesteps: Vec::with_capacity(samples.len()),
         };
+        let max = self.shift_px as i64;
         for &s in samples {
             let frames = sampler.frames(s).unwrap_or_default();
+            // One shift for all frames of a window, so the motion between them is kept.
+            let shift = if max > 0 {
+                let mut draw = || rng.random_range(-max..=max) as isize;
+                (draw(), draw())
+            } else {
+                (0, 0)
+            };
             for &f in &frames[..t_o] {
-                self.data.append_image(f, &mut batch.tobs);
+                self.data.append_image_shifted(f, shift, &mut batch.tobs);
                 batch.poses.extend_from_slice(self.data.ee_pose(f));
             }
             let mut actions: Vec<f32> = frames.iter().flat_map(|&f| *self.data.action(f)).collect();
@@ -183,6 +194,10 @@ fn evaluate(
     device: &Device,
 ) -> Result<f64> {
     let mut rng = ChaCha8Rng::seed_from_u64(train.seed ^ 0x7661_6c5f_6c6f_7373);
+    let batcher = Batcher {
+        shift_px: 0,
+        ..*batcher
+    };
     let idx: Vec<usize> = (0..sampler.len()).collect();
     let (mut sum, mut n) = (0.0, 0usize);
     for chunk in idx.chunks(train.batch_size) {
@@ -244,6 +259,12 @@ pub fn train(
             policy.image_input.channels(),
             policy.obs_height,
             policy.obs_width
+        )));
+    }
+    if 4 * train.shift_px > policy.obs_height.min(policy.obs_width) {
+        return Err(Error::Config(format!(
+            "train.shift_px = {} is more than a quarter of the {}×{} image",
+            train.shift_px, policy.obs_height, policy.obs_width
         )));
     }
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
@@ -341,6 +362,7 @@ pub fn train(
         policy,
         normalizer: &normalizer,
         schedule: &schedule,
+        shift_px: train.shift_px,
     };
     let best_path = out_dir.join("best.safetensors");
     let last_path = out_dir.join("last.safetensors");
@@ -464,5 +486,55 @@ mod tests {
             assert_eq!(constant.learning_rate(step, 1000), 1e-3);
         }
         assert!(toml::from_str::<TrainConfig>("lr_scheduler = \"linear\"").is_err());
+    }
+
+    #[test]
+    fn a_shifted_batch_moves_both_frames_of_a_window_alike_and_keeps_the_actions() {
+        let policy = PolicyConfig::tiny();
+        let (n, px) = (24, 8 * 8);
+        let tobs: Vec<f32> = (0..n * 4 * px).map(|i| (i * 37 % 255) as f32 / 255.0).collect();
+        let poses: Vec<[f32; POSE_DIM]> = (0..n)
+            .map(|i| [0.01 * i as f32, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0])
+            .collect();
+        let data = TrainingSet::new(8, 8, tobs, poses.clone(), poses, vec![n as u64]).unwrap();
+        let spec = SequenceSpec::diffusion_policy(policy.horizon, 2, policy.n_action_steps);
+        let sampler = SequenceSampler::new(data.episode_ends(), &[0], spec).unwrap();
+        let normalizer = fit_normalizer(&data, &[0], &sampler, &policy).unwrap();
+        let schedule = NoiseSchedule::squaredcos_cap_v2(100).unwrap();
+        let plain = Batcher {
+            data: &data,
+            policy: &policy,
+            normalizer: &normalizer,
+            schedule: &schedule,
+            shift_px: 0,
+        };
+        let shifted = Batcher {
+            shift_px: 2,
+            ..plain
+        };
+        let samples: Vec<usize> = (0..sampler.len()).collect();
+        let seed = || ChaCha8Rng::seed_from_u64(5);
+        let a = plain.batch(&sampler, &samples, &mut seed()).unwrap();
+        let b = shifted.batch(&sampler, &samples, &mut seed()).unwrap();
+        assert_eq!((&a.actions, &a.poses), (&b.actions, &b.poses));
+        let frame = 4 * px;
+        let mut moved = 0;
+        for (w, &s) in samples.iter().enumerate() {
+            let frames = sampler.frames(s).unwrap();
+            let got = |t: usize| &b.tobs[(2 * w + t) * frame..][..frame];
+            let shift = (-2..=2)
+                .flat_map(|dy| (-2..=2).map(move |dx| (dy, dx)))
+                .find(|&sh| {
+                    let mut want = Vec::new();
+                    data.append_image_shifted(frames[0], sh, &mut want);
+                    want == got(0)
+                })
+                .expect("the first frame is its stored image shifted by at most 2 px");
+            let mut second = Vec::new();
+            data.append_image_shifted(frames[1], shift, &mut second);
+            assert_eq!(second, got(1), "window {w}: the frames moved differently");
+            moved += usize::from(shift != (0, 0));
+        }
+        assert!(moved > samples.len() / 2, "{moved} of {} moved", samples.len());
     }
 }
