@@ -492,7 +492,9 @@ mod tests {
     fn a_shifted_batch_moves_both_frames_of_a_window_alike_and_keeps_the_actions() {
         let policy = PolicyConfig::tiny();
         let (n, px) = (24, 8 * 8);
-        let tobs: Vec<f32> = (0..n * 4 * px).map(|i| (i * 37 % 255) as f32 / 255.0).collect();
+        let tobs: Vec<f32> = (0..n * 4 * px)
+            .map(|i| (i * 37 % 255) as f32 / 255.0)
+            .collect();
         let poses: Vec<[f32; POSE_DIM]> = (0..n)
             .map(|i| [0.01 * i as f32, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0])
             .collect();
@@ -535,6 +537,10 @@ mod tests {
             assert_eq!(second, got(1), "window {w}: the frames moved differently");
             moved += usize::from(shift != (0, 0));
         }
-        assert!(moved > samples.len() / 2, "{moved} of {} moved", samples.len());
+        assert!(
+            moved > samples.len() / 2,
+            "{moved} of {} moved",
+            samples.len()
+        );
     }
 }
