@@ -25,4 +25,4 @@ pub use frame::{BBox, DepthImage, IndexMap, RgbImage};
 pub use pose::Pose;
 pub use switching::{BottleneckSwitch, ReplayEntry, ReplayLibrary, SwitchParams};
 pub use target_state::{TargetState, TargetStateParams, labelled_target_state, target_state};
-pub use tob::{MaskResize, Tob, TobParams, build_tob};
+pub use tob::{Tob, TobParams, build_tob};

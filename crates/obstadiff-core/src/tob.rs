@@ -3,12 +3,9 @@
 //!
 //! Resizing rules (the paper does not state them; these follow OpenCV, which the ROS
 //! pipeline of the paper uses):
-//! - masks: nearest neighbour by default, output pixel `i` samples source pixel
-//!   `⌊i · S/O⌋` (`cv2.INTER_NEAREST`), so every output pixel has exactly one label; or,
-//!   with [`MaskResize::Area`], each mask is the fraction of the output pixel's footprint
-//!   that holds its label (`cv2.INTER_AREA` of the one-hot masks), so that a stem
-//!   narrower than the shrink factor stays visible instead of vanishing on every other
-//!   column. Either way the three masks sum to 1;
+//! - masks: nearest neighbour, output pixel `i` samples source pixel `⌊i · S/O⌋`
+//!   (`cv2.INTER_NEAREST`), so every output pixel has exactly one label and the three
+//!   masks sum to 1;
 //! - depth: each output pixel is the mean of the *valid* source pixels in its footprint
 //!   (an area average that ignores zeros), and 0 when none is valid — invalid pixels
 //!   never pull a valid depth towards 0, and a hole stays a hole only where the whole
@@ -20,18 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::frame::{DepthImage, IndexMap, check_same_size, label};
 use crate::{Error, Result};
 
-/// How the masks are resized to the policy resolution (module docs).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum MaskResize {
-    /// One source label per output pixel (`cv2.INTER_NEAREST`).
-    #[default]
-    Nearest,
-    /// Label fractions of each output pixel's footprint (`cv2.INTER_AREA`).
-    Area,
-}
-
-/// Policy input resolution, mask resizing and depth scale.
+/// Policy input resolution and depth scale.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TobParams {
@@ -41,8 +27,6 @@ pub struct TobParams {
     pub width: u32,
     /// Depth normalisation scale `D` in millimetres (paper: 1000).
     pub depth_scale_mm: f32,
-    /// Resizing of the masks (the paper does not say; nearest by default).
-    pub mask_resize: MaskResize,
 }
 
 impl Default for TobParams {
@@ -51,7 +35,6 @@ impl Default for TobParams {
             height: 240,
             width: 320,
             depth_scale_mm: 1000.0,
-            mask_resize: MaskResize::Nearest,
         }
     }
 }
@@ -112,40 +95,19 @@ pub fn build_tob(seg: &IndexMap, depth: &DepthImage, params: &TobParams) -> Resu
     let (ow, oh) = (params.width as usize, params.height as usize);
     let n = ow * oh;
     let mut data = vec![0.0f32; 4 * n];
-    if let Some(other) = seg.as_raw().iter().find(|&&l| l > label::TARGET) {
-        return Err(Error::InvalidValue(format!(
-            "index map holds label {other}; only 0 (background), 1 (obstacle), 2 (target) exist"
-        )));
-    }
-    // Labels are the mask channels: 0 background, 1 obstacle, 2 target.
-    match params.mask_resize {
-        MaskResize::Nearest => {
-            let seg_small = resize_nearest(seg, params.width, params.height);
-            for (i, &l) in seg_small.as_raw().iter().enumerate() {
-                data[usize::from(l) * n + i] = 1.0;
+    let seg_small = resize_nearest(seg, params.width, params.height);
+    for (i, &l) in seg_small.as_raw().iter().enumerate() {
+        let c = match l {
+            label::BACKGROUND => 0,
+            label::OBSTACLE => 1,
+            label::TARGET => 2,
+            other => {
+                return Err(Error::InvalidValue(format!(
+                    "index map holds label {other}; only 0 (background), 1 (obstacle), 2 (target) exist"
+                )));
             }
-        }
-        MaskResize::Area => {
-            let (sw, sh) = seg.dimensions();
-            let cols: Vec<_> = (0..params.width)
-                .map(|x| footprint(x, sw, params.width))
-                .collect();
-            for y in 0..params.height {
-                for (x, xs) in cols.iter().enumerate() {
-                    let i = y as usize * ow + x;
-                    let mut count = 0u32;
-                    for sy in footprint(y, sh, params.height) {
-                        for sx in xs.clone() {
-                            data[usize::from(seg.get_pixel(sx, sy).0[0]) * n + i] += 1.0;
-                            count += 1;
-                        }
-                    }
-                    for c in 0..3 {
-                        data[c * n + i] /= count as f32;
-                    }
-                }
-            }
-        }
+        };
+        data[c * n + i] = 1.0;
     }
     let depth_small = resize_depth(depth, params.width, params.height);
     let scale = params.depth_scale_mm;
@@ -181,19 +143,17 @@ pub fn resize_nearest(img: &IndexMap, width: u32, height: u32) -> IndexMap {
     })
 }
 
-/// The source indices that output index `i` covers, at least the nearest one (upscaling).
-fn footprint(i: u32, src: u32, dst: u32) -> std::ops::Range<u32> {
-    let lo = nearest_src(i, src, dst);
-    let hi = ((u64::from(i + 1) * u64::from(src)).div_ceil(u64::from(dst)) as u32).max(lo + 1);
-    lo..hi.min(src)
-}
-
 /// Resize of a depth image that averages only valid (non-zero) pixels of each footprint.
 pub fn resize_depth(depth: &DepthImage, width: u32, height: u32) -> DepthImage {
     if depth.dimensions() == (width, height) {
         return depth.clone();
     }
     let (sw, sh) = depth.dimensions();
+    let footprint = |i: u32, src: u32, dst: u32| {
+        let lo = nearest_src(i, src, dst);
+        let hi = ((u64::from(i + 1) * u64::from(src)).div_ceil(u64::from(dst)) as u32).max(lo + 1);
+        lo..hi.min(src)
+    };
     let cols: Vec<_> = (0..width).map(|x| footprint(x, sw, width)).collect();
     DepthImage::from_fn(width, height, |x, y| {
         let (mut sum, mut count) = (0u64, 0u64);
@@ -280,7 +240,7 @@ mod tests {
         TobParams {
             height: h,
             width: w,
-            ..TobParams::default()
+            depth_scale_mm: 1000.0,
         }
     }
 
@@ -304,32 +264,6 @@ mod tests {
         let tob = build_tob(&seg, &depth, &params(2, 1)).unwrap();
         assert_eq!(tob.channel(2), &[1.0, 0.0]);
         assert_eq!(tob.channel(1), &[0.0, 1.0]);
-    }
-
-    #[test]
-    fn area_resize_keeps_a_one_pixel_stem_that_nearest_drops() {
-        // 4×2 → 2×1: an obstacle column at x = 1 falls between nearest's samples (0, 2).
-        let seg = IndexMap::from_raw(4, 2, vec![0, 1, 2, 0, 0, 1, 0, 0]).unwrap();
-        let depth = DepthImage::from_raw(4, 2, vec![100; 8]).unwrap();
-        let nearest = build_tob(&seg, &depth, &params(2, 1)).unwrap();
-        assert_eq!(nearest.channel(1), &[0.0, 0.0]);
-        let area = TobParams {
-            mask_resize: MaskResize::Area,
-            ..params(2, 1)
-        };
-        let tob = build_tob(&seg, &depth, &area).unwrap();
-        assert_eq!(tob.channel(0), &[0.5, 0.75]);
-        assert_eq!(tob.channel(1), &[0.5, 0.0]);
-        assert_eq!(tob.channel(2), &[0.0, 0.25]);
-        // At the source size both rules give the one-hot masks.
-        let same = TobParams {
-            mask_resize: MaskResize::Area,
-            ..params(4, 2)
-        };
-        assert_eq!(
-            build_tob(&seg, &depth, &same).unwrap(),
-            build_tob(&seg, &depth, &params(4, 2)).unwrap()
-        );
     }
 
     #[test]
@@ -392,18 +326,17 @@ mod tests {
         #[test]
         fn masks_sum_to_one_and_values_in_unit_range(
             w in 1u32..24, h in 1u32..24, ow in 1u32..16, oh in 1u32..16,
-            seed in any::<u64>(), area in any::<bool>(),
+            seed in any::<u64>(),
         ) {
             let mut s = seed;
             let mut next = || { s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); (s >> 33) as u32 };
             let seg = IndexMap::from_fn(w, h, |_, _| image::Luma([(next() % 3) as u8]));
             let depth = DepthImage::from_fn(w, h, |_, _| image::Luma([(next() % 3000) as u16]));
-            let mask_resize = if area { MaskResize::Area } else { MaskResize::Nearest };
-            let tob = build_tob(&seg, &depth, &TobParams { mask_resize, ..params(ow, oh) }).unwrap();
+            let tob = build_tob(&seg, &depth, &params(ow, oh)).unwrap();
             let n = (ow * oh) as usize;
             for i in 0..n {
                 let sum = tob.channel(0)[i] + tob.channel(1)[i] + tob.channel(2)[i];
-                prop_assert!((sum - 1.0).abs() < 1e-6);
+                prop_assert_eq!(sum, 1.0);
             }
             prop_assert!(tob.data.iter().all(|v| (0.0..=1.0).contains(v)));
         }

@@ -155,7 +155,7 @@ mod tests {
         let params = TobParams {
             height: 6,
             width: 8,
-            ..TobParams::default()
+            depth_scale_mm: 1000.0,
         };
         let tob = build_tob(&seg, &depth, &params).unwrap();
         let rgb = RgbImage::new(8, 6);

@@ -126,7 +126,7 @@ fn params(switching: bool, max_steps: usize) -> RuntimeParams {
         tob: TobParams {
             height: 12,
             width: 16,
-            ..TobParams::default()
+            depth_scale_mm: 1000.0,
         },
         target_state: TargetStateParams::default(),
         switch: SwitchParams {
