@@ -16,7 +16,7 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::config::POSE_DIM;
-use crate::fused::{Activation, ChannelAxis, group_norm_act};
+use crate::fused::{Activation, ChannelAxis, conv2d, group_norm_act};
 
 /// Channels per GroupNorm group in the encoder.
 pub const GROUP_SIZE: usize = 16;
@@ -44,7 +44,7 @@ impl ConvBlock2d {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         group_norm_act(
             &self.norm,
-            self.conv.forward(x),
+            conv2d(&self.conv, x),
             ChannelAxis::First,
             Activation::Relu,
         )

@@ -50,7 +50,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::POSE_DIM;
 use crate::encoder::StructuredObsEncoder;
-use crate::fused::{Activation, ChannelAxis, group_norm_act};
+use crate::fused::{Activation, ChannelAxis, conv2d, group_norm_act};
 use crate::{Error, Result};
 
 /// Channels per GroupNorm group (DP's `replace_bn_with_gn`: `num_groups = C // 16`).
@@ -155,11 +155,11 @@ impl BasicBlock {
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let identity = match &self.downsample {
-            Some(d) => norm_act(&d.norm, d.conv.forward(x.clone()), Activation::Identity),
+            Some(d) => norm_act(&d.norm, conv2d(&d.conv, x.clone()), Activation::Identity),
             None => x.clone(),
         };
-        let y = norm_act(&self.bn1, self.conv1.forward(x), Activation::Relu);
-        let y = norm_act(&self.bn2, self.conv2.forward(y), Activation::Identity);
+        let y = norm_act(&self.bn1, conv2d(&self.conv1, x), Activation::Relu);
+        let y = norm_act(&self.bn2, conv2d(&self.conv2, y), Activation::Identity);
         relu(y + identity)
     }
 }
@@ -208,7 +208,7 @@ impl Resnet18 {
 
     /// `[N, C, H, W] → [N, 8·base, ⌈H/32⌉, ⌈W/32⌉]`, the `layer4` feature map (ACT's tokens).
     pub fn feature_map(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = norm_act(&self.bn1, self.conv1.forward(x), Activation::Relu);
+        let x = norm_act(&self.bn1, conv2d(&self.conv1, x), Activation::Relu);
         let x = self.maxpool.forward(x);
         [&self.layer1, &self.layer2, &self.layer3, &self.layer4]
             .into_iter()

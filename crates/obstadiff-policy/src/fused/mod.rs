@@ -12,8 +12,11 @@
 //! the square root, the division, the affine), each with its backward; [`group_norm_act`]
 //! is one kernel forward and one backward ([`group_norm`]). Devices other than flex, dtypes
 //! other than `f32` and GroupNorms without affine parameters take burn's composition, so
-//! the GPU features keep working.
+//! the GPU features keep working. [`conv2d`] replaces burn-flex's direct convolution in
+//! the image encoders by im2col + GEMM, forward and backward ([`conv2d`](self::conv2d)'s
+//! module docs).
 
+mod conv2d;
 mod group_norm;
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -24,7 +27,8 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{
     Autodiff, AutodiffBackend, Backend, Dispatch, Flex, TensorMetadata, backend_extension,
 };
-use burn::nn::GroupNorm;
+use burn::nn::conv::Conv2d;
+use burn::nn::{GroupNorm, PaddingConfig2d};
 use burn::tensor::{Bytes, DType, Device, Tensor, activation};
 use burn_flex::{FlexTensor, Layout};
 
@@ -57,8 +61,16 @@ pub struct GroupNormSpec {
     pub act: Activation,
 }
 
-/// Mish and GroupNorm → activation, with their derivatives, as backend primitives (flex
-/// kernels, autodiff backwards).
+/// Stride and zero padding (the same on both sides) of a fused [`conv2d`], per axis
+/// `[height, width]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dSpec {
+    pub stride: [usize; 2],
+    pub padding: [usize; 2],
+}
+
+/// Mish, GroupNorm → activation and Conv2d, with their derivatives, as backend primitives
+/// (flex kernels, autodiff backwards).
 #[backend_extension(Flex, Autodiff)]
 pub trait FusedOps: Backend {
     /// `x·tanh(ln(1 + eˣ))` element-wise.
@@ -92,6 +104,30 @@ pub trait FusedOps: Backend {
         grad: FloatTensor<Self>,
         spec: GroupNormSpec,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+    /// `x [N, C_in, H, W]` convolved with `weight [C_out, C_in, kh, kw]` plus `bias
+    /// [C_out]`.
+    fn gemm_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        spec: Conv2dSpec,
+    ) -> FloatTensor<Self>;
+    /// The gradient of [`FusedOps::conv2d`] with respect to `x` for the output gradient
+    /// `grad` (`x` gives only its shape).
+    fn gemm_conv2d_input_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        spec: Conv2dSpec,
+    ) -> FloatTensor<Self>;
+    /// The gradients `(dweight, dbias)` of [`FusedOps::conv2d`] for the output gradient
+    /// `grad`.
+    fn gemm_conv2d_params_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        spec: Conv2dSpec,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>);
 }
 
 /// Above this input Mish equals `x` (and its slope 1) to `f32` precision; it also keeps
@@ -193,6 +229,69 @@ impl FusedOps for Flex {
             tensor(dbeta, param_shape),
         )
     }
+
+    fn gemm_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        spec: Conv2dSpec,
+    ) -> FloatTensor<Self> {
+        let geo = conv_geometry(&x, &weight, spec);
+        let (x, weight, bias) = (
+            x.to_contiguous(),
+            weight.to_contiguous(),
+            bias.to_contiguous(),
+        );
+        let y = conv2d::forward(values(&x), values(&weight), values(&bias), geo);
+        flex_tensor(y, [geo.batch, geo.c_out, geo.ho, geo.wo].into())
+    }
+
+    fn gemm_conv2d_input_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        spec: Conv2dSpec,
+    ) -> FloatTensor<Self> {
+        let geo = conv_geometry(&x, &weight, spec);
+        let (weight, grad) = (weight.to_contiguous(), grad.to_contiguous());
+        let dx = conv2d::input_backward(values(&weight), values(&grad), geo);
+        flex_tensor(dx, x.shape())
+    }
+
+    fn gemm_conv2d_params_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        spec: Conv2dSpec,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        let geo = conv_geometry(&x, &weight, spec);
+        let (x, grad) = (x.to_contiguous(), grad.to_contiguous());
+        let (dw, db) = conv2d::params_backward(values(&x), values(&grad), geo);
+        (
+            flex_tensor(dw, weight.shape()),
+            flex_tensor(db, [geo.c_out].into()),
+        )
+    }
+}
+
+/// An `f32` flex tensor of `shape` holding `values`.
+fn flex_tensor(values: Vec<f32>, shape: burn::tensor::Shape) -> FlexTensor {
+    FlexTensor::new(
+        Bytes::from_elems(values),
+        Layout::contiguous(shape),
+        DType::F32,
+    )
+}
+
+/// The geometry of a fused convolution; its shapes were checked by [`fused_conv_spec`].
+fn conv_geometry(x: &FlexTensor, weight: &FlexTensor, spec: Conv2dSpec) -> conv2d::Geometry {
+    conv2d::Geometry::of(&x.shape(), &weight.shape(), spec).unwrap_or_else(|| {
+        panic!(
+            "conv2d: input {:?} does not fit weight {:?} with {spec:?}",
+            x.shape(),
+            weight.shape()
+        )
+    })
 }
 
 /// The `f32` elements of a tensor made by `to_contiguous` (its whole buffer, from offset 0).
@@ -305,6 +404,95 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
             Self::from_inner(dbeta),
         )
     }
+
+    fn gemm_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        spec: Conv2dSpec,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct Conv2dOp;
+
+        impl<B: Backend + FusedOps> Backward<B, 3> for Conv2dOp {
+            /// The input (for the weight gradient) and the weight (for the input gradient).
+            type State = (FloatTensor<B>, FloatTensor<B>, Conv2dSpec);
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                _checkpointer: &mut Checkpointer,
+            ) {
+                let (x, weight, spec) = ops.state;
+                let grad = grads.consume::<B>(&ops.node);
+                let [px, pweight, pbias] = ops.parents;
+                // The first layer's input is data: no input gradient to compute.
+                if let Some(node) = px {
+                    let dx = B::gemm_conv2d_input_backward(
+                        x.clone(),
+                        weight.clone(),
+                        grad.clone(),
+                        spec,
+                    );
+                    grads.register::<B>(node.id, dx);
+                }
+                if pweight.is_some() || pbias.is_some() {
+                    let (dw, db) = B::gemm_conv2d_params_backward(x, weight, grad, spec);
+                    for (parent, g) in [(pweight, dw), (pbias, db)] {
+                        if let Some(node) = parent {
+                            grads.register::<B>(node.id, g);
+                        }
+                    }
+                }
+            }
+        }
+
+        let nodes = [x.node(), weight.node(), bias.node()];
+        let (x, weight, bias) = (
+            x.into_primitive(),
+            weight.into_primitive(),
+            bias.into_primitive(),
+        );
+        match Conv2dOp.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let out = B::gemm_conv2d(x.clone(), weight.clone(), bias, spec);
+                prep.finish((x, weight, spec), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::gemm_conv2d(x, weight, bias, spec)),
+        }
+    }
+
+    /// As [`FusedOps::group_norm_act_backward`]: constants, not differentiable again.
+    fn gemm_conv2d_input_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        spec: Conv2dSpec,
+    ) -> FloatTensor<Self> {
+        Self::from_inner(B::gemm_conv2d_input_backward(
+            x.into_primitive(),
+            weight.into_primitive(),
+            grad.into_primitive(),
+            spec,
+        ))
+    }
+
+    /// As [`FusedOps::group_norm_act_backward`]: constants, not differentiable again.
+    fn gemm_conv2d_params_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        spec: Conv2dSpec,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        let (dw, db) = B::gemm_conv2d_params_backward(
+            x.into_primitive(),
+            weight.into_primitive(),
+            grad.into_primitive(),
+            spec,
+        );
+        (Self::from_inner(dw), Self::from_inner(db))
+    }
 }
 
 /// Whether the fused kernels can run on `x`: an `f32` tensor on flex (with or without
@@ -361,6 +549,44 @@ fn composed_group_norm_act<const D: usize>(
         Activation::Relu => activation::relu(normed),
         Activation::Mish => activation::mish(normed),
     }
+}
+
+/// The spec of a convolution the fused kernel computes as burn's would: `f32` on flex,
+/// one group, no dilation, symmetric explicit (or no) padding.
+fn fused_conv_spec(conv: &Conv2d, x: &Tensor<4>) -> Option<Conv2dSpec> {
+    let padding = match conv.padding {
+        PaddingConfig2d::Valid => [0, 0],
+        PaddingConfig2d::Explicit(top, left, bottom, right) if top == bottom && left == right => {
+            [top, left]
+        }
+        _ => return None,
+    };
+    let spec = Conv2dSpec {
+        stride: conv.stride,
+        padding,
+    };
+    let fits = conv2d::Geometry::of(&x.dims(), &conv.weight.val().dims(), spec).is_some();
+    (fusable(x) && conv.groups == 1 && conv.dilation == [1, 1] && fits).then_some(spec)
+}
+
+/// `conv.forward(x)`: im2col + GEMM forward and backward on flex `f32` tensors (with or
+/// without autodiff), burn's convolution elsewhere (other devices, groups, dilation,
+/// `Same` or asymmetric padding).
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let Some(spec) = fused_conv_spec(conv, &x) else {
+        return conv.forward(x);
+    };
+    let weight = conv.weight.val();
+    let bias = match &conv.bias {
+        Some(b) => b.val(),
+        None => Tensor::zeros([weight.dims()[0]], &x.device()),
+    };
+    Tensor::from_dispatch(<Dispatch as FusedOps>::gemm_conv2d(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
+        spec,
+    ))
 }
 
 /// Mish, `x·tanh(ln(1 + eˣ))`: the fused kernel on flex `f32` tensors (with or without
@@ -526,6 +752,101 @@ mod tests {
                     got.assert_approx_eq::<f32>(want, Tolerance::absolute(2e-4));
                 }
             }
+        }
+    }
+
+    /// Conv2d layers of the encoders' and ResNets' kinds: kernel, stride, padding, bias;
+    /// odd sizes check the borders.
+    fn convs(device: &Device) -> Vec<Conv2d> {
+        use burn::nn::conv::Conv2dConfig;
+        [
+            (5, 2, 2, true),
+            (3, 2, 1, true),
+            (3, 1, 1, true),
+            (7, 2, 3, false),
+            (1, 2, 0, false),
+        ]
+        .into_iter()
+        .map(|(k, s, p, bias)| {
+            let padding = if p == 0 {
+                PaddingConfig2d::Valid
+            } else {
+                PaddingConfig2d::Explicit(p, p, p, p)
+            };
+            Conv2dConfig::new([3, 5], [k, k])
+                .with_stride([s, s])
+                .with_padding(padding)
+                .with_bias(bias)
+                .init(device)
+        })
+        .collect()
+    }
+
+    #[test]
+    fn fused_conv2d_matches_burns() {
+        let device = Device::flex();
+        device.seed(8);
+        let x = Tensor::<4>::random([2, 3, 11, 14], Distribution::Normal(0.0, 1.0), &device);
+        for conv in convs(&device) {
+            assert!(fused_conv_spec(&conv, &x).is_some());
+            let fused = conv2d(&conv, x.clone()).into_data();
+            let reference = conv.forward(x.clone()).into_data();
+            assert_eq!(fused.shape(), reference.shape());
+            fused.assert_approx_eq::<f32>(&reference, Tolerance::absolute(1e-4));
+        }
+    }
+
+    #[test]
+    fn fused_conv2d_gradients_match_burns() {
+        let device = Device::flex().autodiff();
+        device.seed(9);
+        let x = Tensor::<4>::random([3, 3, 9, 12], Distribution::Normal(0.0, 1.0), &device);
+        for conv in convs(&device) {
+            let w = Tensor::<4>::random(
+                conv.forward(x.clone()).dims(),
+                Distribution::Normal(0.0, 1.0),
+                &device,
+            );
+            let grads_of = |f: &dyn Fn(Tensor<4>) -> Tensor<4>| {
+                let x = x.clone().detach().require_grad();
+                let grads = (f(x.clone()) * w.clone()).sum().backward();
+                let mut out = vec![
+                    x.grad(&grads).expect("x is tracked").into_data(),
+                    conv.weight.val().grad(&grads).expect("weight").into_data(),
+                ];
+                if let Some(b) = &conv.bias {
+                    out.push(b.val().grad(&grads).expect("bias").into_data());
+                }
+                out
+            };
+            let fused = grads_of(&|x| conv2d(&conv, x));
+            let reference = grads_of(&|x| conv.forward(x));
+            for (got, want) in fused.iter().zip(&reference) {
+                got.assert_approx_eq::<f32>(want, Tolerance::absolute(1e-3));
+            }
+        }
+    }
+
+    #[test]
+    fn other_convolutions_take_burns_path() {
+        use burn::nn::conv::Conv2dConfig;
+        let device = Device::flex();
+        let x = Tensor::<4>::zeros([1, 4, 8, 8], &device);
+        let grouped = Conv2dConfig::new([4, 4], [3, 3])
+            .with_groups(2)
+            .init(&device);
+        let same = Conv2dConfig::new([4, 4], [3, 3])
+            .with_padding(PaddingConfig2d::Same)
+            .init(&device);
+        let asymmetric = Conv2dConfig::new([4, 4], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 0, 0, 1))
+            .init(&device);
+        for conv in [grouped, same, asymmetric] {
+            assert!(fused_conv_spec(&conv, &x).is_none());
+            assert_eq!(
+                conv2d(&conv, x.clone()).dims(),
+                conv.forward(x.clone()).dims()
+            );
         }
     }
 }
