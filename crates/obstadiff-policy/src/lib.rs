@@ -33,9 +33,9 @@
 //!   by the same [`train::train`] (1038-D condition at `T_o = 2`); [`act`] is ACT as LeRobot implements it
 //!   (post-norm, 4/4/1 layers, latent 32, `L1 + 10·KL`, AdamW 1e-5, no temporal ensembling).
 //!
-//! Training on flex runs Mish and GroupNorm → activation as fused kernels with handwritten
-//! backwards ([`fused`]); the same functions fall back to burn's composition on other
-//! devices.
+//! Training on flex runs Mish, GroupNorm → activation and the image encoders' Conv2d
+//! (im2col + GEMM) as fused kernels with handwritten backwards ([`fused`]); the same
+//! functions fall back to burn's composition on other devices.
 //!
 //! Actions are 7-D poses in the robot's base frame (Diffusion Policy), or with
 //! `policy.action_frame = "end-effector"` relative to the latest observed pose
