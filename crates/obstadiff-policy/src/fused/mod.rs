@@ -786,13 +786,16 @@ mod tests {
     fn fused_conv2d_matches_burns() {
         let device = Device::flex();
         device.seed(8);
-        let x = Tensor::<4>::random([2, 3, 11, 14], Distribution::Normal(0.0, 1.0), &device);
-        for conv in convs(&device) {
-            assert!(fused_conv_spec(&conv, &x).is_some());
-            let fused = conv2d(&conv, x.clone()).into_data();
-            let reference = conv.forward(x.clone()).into_data();
-            assert_eq!(fused.shape(), reference.shape());
-            fused.assert_approx_eq::<f32>(&reference, Tolerance::absolute(1e-4));
+        // Odd and even sizes (the encoders see 48×64 and 240×320).
+        for shape in [[2, 3, 11, 14], [2, 3, 12, 16]] {
+            let x = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+            for conv in convs(&device) {
+                assert!(fused_conv_spec(&conv, &x).is_some());
+                let fused = conv2d(&conv, x.clone()).into_data();
+                let reference = conv.forward(x.clone()).into_data();
+                assert_eq!(fused.shape(), reference.shape());
+                fused.assert_approx_eq::<f32>(&reference, Tolerance::absolute(1e-4));
+            }
         }
     }
 
@@ -800,29 +803,31 @@ mod tests {
     fn fused_conv2d_gradients_match_burns() {
         let device = Device::flex().autodiff();
         device.seed(9);
-        let x = Tensor::<4>::random([3, 3, 9, 12], Distribution::Normal(0.0, 1.0), &device);
-        for conv in convs(&device) {
-            let w = Tensor::<4>::random(
-                conv.forward(x.clone()).dims(),
-                Distribution::Normal(0.0, 1.0),
-                &device,
-            );
-            let grads_of = |f: &dyn Fn(Tensor<4>) -> Tensor<4>| {
-                let x = x.clone().detach().require_grad();
-                let grads = (f(x.clone()) * w.clone()).sum().backward();
-                let mut out = vec![
-                    x.grad(&grads).expect("x is tracked").into_data(),
-                    conv.weight.val().grad(&grads).expect("weight").into_data(),
-                ];
-                if let Some(b) = &conv.bias {
-                    out.push(b.val().grad(&grads).expect("bias").into_data());
+        for shape in [[3, 3, 9, 12], [2, 3, 8, 10]] {
+            let x = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+            for conv in convs(&device) {
+                let w = Tensor::<4>::random(
+                    conv.forward(x.clone()).dims(),
+                    Distribution::Normal(0.0, 1.0),
+                    &device,
+                );
+                let grads_of = |f: &dyn Fn(Tensor<4>) -> Tensor<4>| {
+                    let x = x.clone().detach().require_grad();
+                    let grads = (f(x.clone()) * w.clone()).sum().backward();
+                    let mut out = vec![
+                        x.grad(&grads).expect("x is tracked").into_data(),
+                        conv.weight.val().grad(&grads).expect("weight").into_data(),
+                    ];
+                    if let Some(b) = &conv.bias {
+                        out.push(b.val().grad(&grads).expect("bias").into_data());
+                    }
+                    out
+                };
+                let fused = grads_of(&|x| conv2d(&conv, x));
+                let reference = grads_of(&|x| conv.forward(x));
+                for (got, want) in fused.iter().zip(&reference) {
+                    got.assert_approx_eq::<f32>(want, Tolerance::absolute(1e-3));
                 }
-                out
-            };
-            let fused = grads_of(&|x| conv2d(&conv, x));
-            let reference = grads_of(&|x| conv.forward(x));
-            for (got, want) in fused.iter().zip(&reference) {
-                got.assert_approx_eq::<f32>(want, Tolerance::absolute(1e-3));
             }
         }
     }
