@@ -19,6 +19,7 @@
 mod conv2d;
 mod group_norm;
 
+use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -358,12 +359,8 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
                 let (x, gamma, beta, spec) = ops.state;
                 let grad = grads.consume::<B>(&ops.node);
                 let (dx, dgamma, dbeta) = B::group_norm_act_backward(x, gamma, beta, grad, spec);
-                let [px, pgamma, pbeta] = ops.parents;
-                for (parent, g) in [(px, dx), (pgamma, dgamma), (pbeta, dbeta)] {
-                    if let Some(node) = parent {
-                        grads.register::<B>(node.id, g);
-                    }
-                }
+                let [px, pgamma, pbeta] = ops.parents.map(|p| p.map(|n| n.id));
+                register::<B>(grads, [(px, dx), (pgamma, dgamma), (pbeta, dbeta)]);
             }
         }
 
@@ -426,24 +423,20 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
             ) {
                 let (x, weight, spec) = ops.state;
                 let grad = grads.consume::<B>(&ops.node);
-                let [px, pweight, pbias] = ops.parents;
+                let [px, pweight, pbias] = ops.parents.map(|p| p.map(|n| n.id));
                 // The first layer's input is data: no input gradient to compute.
-                if let Some(node) = px {
+                if let Some(id) = px {
                     let dx = B::gemm_conv2d_input_backward(
                         x.clone(),
                         weight.clone(),
                         grad.clone(),
                         spec,
                     );
-                    grads.register::<B>(node.id, dx);
+                    grads.register::<B>(id, dx);
                 }
                 if pweight.is_some() || pbias.is_some() {
                     let (dw, db) = B::gemm_conv2d_params_backward(x, weight, grad, spec);
-                    for (parent, g) in [(pweight, dw), (pbias, db)] {
-                        if let Some(node) = parent {
-                            grads.register::<B>(node.id, g);
-                        }
-                    }
+                    register::<B>(grads, [(pweight, dw), (pbias, db)]);
                 }
             }
         }
@@ -492,6 +485,18 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
             spec,
         );
         (Self::from_inner(dw), Self::from_inner(db))
+    }
+}
+
+/// Registers each gradient with its parent node, where that parent is tracked.
+fn register<B: Backend>(
+    grads: &mut Gradients,
+    pairs: impl IntoIterator<Item = (Option<NodeId>, FloatTensor<B>)>,
+) {
+    for (id, g) in pairs {
+        if let Some(id) = id {
+            grads.register::<B>(id, g);
+        }
     }
 }
 
