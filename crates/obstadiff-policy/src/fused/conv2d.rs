@@ -1,5 +1,5 @@
 //! 2-D convolution as im2col + one GEMM per sample on contiguous `f32` buffers: the flex
-//! kernels behind [`super::conv2d`] (groups 1, dilation 1, symmetric zero padding).
+//! kernels behind [`super::conv2d()`] (groups 1, dilation 1, symmetric zero padding).
 //!
 //! burn-flex 0.22.1 runs a conv2d as a direct 3-D convolution, and its weight gradient as
 //! another convolution with batch and channels swapped (a kernel the size of the output
@@ -245,9 +245,8 @@ pub(crate) fn input_backward(weight: &[f32], grad: &[f32], geo: Geometry) -> Vec
 pub(crate) fn params_backward(x: &[f32], grad: &[f32], geo: Geometry) -> (Vec<f32>, Vec<f32>) {
     let (k, p) = (geo.k(), geo.p());
     let mut dw = vec![0.0; geo.c_out * k];
-    let mut db = vec![0.0; geo.c_out];
     if geo.batch == 0 || p == 0 {
-        return (dw, db);
+        return (dw, vec![0.0; geo.c_out]);
     }
     let per_sample: Vec<(Vec<f32>, Vec<f64>)> = x
         .par_chunks(geo.in_len().max(1))
@@ -276,8 +275,5 @@ pub(crate) fn params_backward(x: &[f32], grad: &[f32], geo: Geometry) -> (Vec<f3
             *a += b;
         }
     }
-    for (a, b) in db.iter_mut().zip(db_sum) {
-        *a = b as f32;
-    }
-    (dw, db)
+    (dw, db_sum.into_iter().map(|b| b as f32).collect())
 }

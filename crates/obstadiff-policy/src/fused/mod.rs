@@ -12,9 +12,9 @@
 //! the square root, the division, the affine), each with its backward; [`group_norm_act`]
 //! is one kernel forward and one backward ([`group_norm`]). Devices other than flex, dtypes
 //! other than `f32` and GroupNorms without affine parameters take burn's composition, so
-//! the GPU features keep working. [`conv2d`] replaces burn-flex's direct convolution in
-//! the image encoders by im2col + GEMM, forward and backward ([`conv2d`](self::conv2d)'s
-//! module docs).
+//! the GPU features keep working. [`conv2d()`] replaces burn-flex's direct convolution in
+//! the image encoders and ResNets by im2col + GEMM, forward and backward (the kernels and
+//! why: `fused/conv2d.rs`).
 
 mod conv2d;
 mod group_norm;
@@ -62,7 +62,7 @@ pub struct GroupNormSpec {
     pub act: Activation,
 }
 
-/// Stride and zero padding (the same on both sides) of a fused [`conv2d`], per axis
+/// Stride and zero padding (the same on both sides) of a fused [`conv2d()`], per axis
 /// `[height, width]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Conv2dSpec {
@@ -113,7 +113,7 @@ pub trait FusedOps: Backend {
         bias: FloatTensor<Self>,
         spec: Conv2dSpec,
     ) -> FloatTensor<Self>;
-    /// The gradient of [`FusedOps::conv2d`] with respect to `x` for the output gradient
+    /// The gradient of [`FusedOps::gemm_conv2d`] with respect to `x` for the output gradient
     /// `grad` (`x` gives only its shape).
     fn gemm_conv2d_input_backward(
         x: FloatTensor<Self>,
@@ -121,7 +121,7 @@ pub trait FusedOps: Backend {
         grad: FloatTensor<Self>,
         spec: Conv2dSpec,
     ) -> FloatTensor<Self>;
-    /// The gradients `(dweight, dbias)` of [`FusedOps::conv2d`] for the output gradient
+    /// The gradients `(dweight, dbias)` of [`FusedOps::gemm_conv2d`] for the output gradient
     /// `grad`.
     fn gemm_conv2d_params_backward(
         x: FloatTensor<Self>,
@@ -195,7 +195,7 @@ impl FusedOps for Flex {
             beta.to_contiguous(),
         );
         let y = group_norm::forward(values(&x), values(&gamma), values(&beta), geo, spec);
-        FlexTensor::new(Bytes::from_elems(y), Layout::contiguous(shape), DType::F32)
+        flex_tensor(y, shape)
     }
 
     fn group_norm_act_backward(
@@ -221,13 +221,10 @@ impl FusedOps for Flex {
             geo,
             spec,
         );
-        let tensor = |v: Vec<f32>, shape| {
-            FlexTensor::new(Bytes::from_elems(v), Layout::contiguous(shape), DType::F32)
-        };
         (
-            tensor(dx, shape),
-            tensor(dgamma, param_shape.clone()),
-            tensor(dbeta, param_shape),
+            flex_tensor(dx, shape),
+            flex_tensor(dgamma, param_shape.clone()),
+            flex_tensor(dbeta, param_shape),
         )
     }
 
