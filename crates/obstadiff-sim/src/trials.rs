@@ -125,6 +125,34 @@ pub fn training_trial(
     )
 }
 
+/// `layout` as the teacher's plants may stand on another day: the row moved by up to
+/// `shift_m` along each horizontal axis and each plant turned about its stem by up to
+/// `yaw_rad`, uniformly, from `seed`. The species order, and so the configuration, stays.
+pub fn nudged_layout(
+    layout: ObstacleLayout,
+    seed: u64,
+    shift_m: f64,
+    yaw_rad: f64,
+) -> ObstacleLayout {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut offset = |r: f64| {
+        if r > 0.0 {
+            rng.random_range(-r..=r)
+        } else {
+            0.0
+        }
+    };
+    let shift = [
+        layout.shift[0] + offset(shift_m),
+        layout.shift[1] + offset(shift_m),
+    ];
+    ObstacleLayout {
+        order: layout.order,
+        shift,
+        yaw: layout.yaw.map(|y| y + offset(yaw_rad)),
+    }
+}
+
 /// The training scene of [`training_trial`] with its target pose redrawn `redraw` times:
 /// `redraw = 0` is that scene itself; otherwise the same id, obstacle layout and fruit
 /// orientation, with the scene seed `splitmix64(scene_seed ^ redraw · φ)` (target-plant
@@ -326,6 +354,28 @@ mod tests {
             positions.push(p);
         }
         assert!(redrawn_training_trial(3, 0, 1, SEED).is_err());
+    }
+
+    #[test]
+    fn a_nudged_layout_keeps_its_species_order_within_the_bounds() {
+        let own = training_trial(1, 3, SEED).unwrap().spec.layout;
+        assert_eq!(nudged_layout(own, 5, 0.0, 0.0), own);
+        let mut seen = Vec::new();
+        for seed in 0..50 {
+            let l = nudged_layout(own, seed, 0.02, 0.5);
+            assert_eq!(l, nudged_layout(own, seed, 0.02, 0.5));
+            assert_eq!(l.order, own.order);
+            assert!(
+                (0..2).all(|k| (l.shift[k] - own.shift[k]).abs() <= 0.02),
+                "{l:?}"
+            );
+            assert!(
+                (0..3).all(|k| (l.yaw[k] - own.yaw[k]).abs() <= 0.5),
+                "{l:?}"
+            );
+            assert!(!seen.contains(&l), "seed {seed} repeats a layout");
+            seen.push(l);
+        }
     }
 
     #[test]

@@ -13,7 +13,8 @@
 //! each manifest scene records its `target_draw` and `target_redraws`. Draw `k` of a scene
 //! takes its target poses from redraw `k · (TRAIN_MAX_REDRAWS + 1)` on: draw 0 is the
 //! scene's own pose, the others new fruit positions, target-plant leaves and light in the
-//! same obstacle layout.
+//! same obstacle configuration, its plants nudged by `collect.layout_jitter_*` (0 = the
+//! same layout).
 //!
 //! Seeds: alignment episode `j` uses `splitmix(seed, j)`, replay entry `k`
 //! `splitmix(seed ^ REPLAY, k)`; the demonstrator derives each retry's seed from it.
@@ -30,8 +31,7 @@ use obstadiff_sim::expert::{
     Bottleneck, CAMERA_STANDOFF_M, Demo, DemoParams, ExpertError, alignment_demo, bottleneck,
     interaction_demo, replay_scene_index,
 };
-use obstadiff_sim::trials::TRAIN_MAX_REDRAWS;
-use obstadiff_sim::trials::Trial;
+use obstadiff_sim::trials::{TRAIN_MAX_REDRAWS, Trial, nudged_layout};
 use obstadiff_sim::{Sawyer, SimConfig, World, redrawn_training_trial, training_trial};
 use rayon::prelude::*;
 use serde_json::json;
@@ -84,17 +84,29 @@ struct Recorded {
 
 /// The first of training scene `(config, index)`'s target poses of draw `draw` from redraw
 /// `from` on that has a bottleneck pose, with its redraw count within the draw; `None` if
-/// none up to `TRAIN_MAX_REDRAWS` has.
+/// none up to `TRAIN_MAX_REDRAWS` has. Draws after the first stand in the scene's layout
+/// nudged by `collect.layout_jitter_*`, the same for every redraw of the draw.
 fn free_scene(
     (config, index): (usize, usize),
     draw: usize,
     from: usize,
     greenhouse_seed: u64,
+    c: &CollectConfig,
 ) -> Result<Option<(Trial, usize, Bottleneck)>, obstadiff_sim::SimError> {
     let arm = Sawyer::new();
     let first = draw * (TRAIN_MAX_REDRAWS + 1);
+    let layout = {
+        let own = training_trial(config, index, greenhouse_seed)?.spec;
+        if draw == 0 {
+            own.layout
+        } else {
+            let seed = splitmix(own.scene_seed ^ splitmix(draw as u64));
+            nudged_layout(own.layout, seed, c.layout_jitter_m, c.layout_jitter_rad)
+        }
+    };
     for redraw in from..=TRAIN_MAX_REDRAWS {
-        let t = redrawn_training_trial(config, index, first + redraw, greenhouse_seed)?;
+        let mut t = redrawn_training_trial(config, index, first + redraw, greenhouse_seed)?;
+        t.spec.layout = layout;
         if let Some(b) = bottleneck(&World::new(t.scene()), &arm) {
             return Ok(Some((t, redraw, b)));
         }
@@ -126,7 +138,7 @@ impl Job {
                 loop {
                     match alignment_demo(sim, &trial, &b, seed, p) {
                         Err(e @ ExpertError::GaveUp { .. }) => {
-                            match free_scene(*scene, *draw, redraws + 1, sim.greenhouse_seed)? {
+                            match free_scene(*scene, *draw, redraws + 1, sim.greenhouse_seed, c)? {
                                 Some(next) => (trial, redraws, b) = next,
                                 None => return Err(e),
                             }
@@ -209,7 +221,7 @@ fn plan(cfg: &Config) -> Result<Plan> {
         .collect();
     let found = scenes
         .into_par_iter()
-        .map(|(scene, draw)| Ok((scene, draw, free_scene(scene, draw, 0, seed)?)))
+        .map(|(scene, draw)| Ok((scene, draw, free_scene(scene, draw, 0, seed, c)?)))
         .collect::<Result<Vec<_>>>()?;
     let mut align = Vec::new();
     let mut skipped = Vec::new();
@@ -279,12 +291,14 @@ fn resume_point(committed: &[serde_json::Value], jobs: &[Job], dir: &Path) -> Re
 
 /// The demonstrator settings every alignment scene of the manifest records: key, value
 /// in `c`, and the value of episodes recorded before the setting existed.
-fn demonstrator_settings(c: &CollectConfig) -> [(&'static str, serde_json::Value, f64); 4] {
+fn demonstrator_settings(c: &CollectConfig) -> [(&'static str, serde_json::Value, f64); 6] {
     [
         ("disturbance_m", json!(c.disturbance_m), 0.0),
         ("disturbance_rad", json!(c.disturbance_rad), 0.0),
         ("draws_per_scene", json!(c.draws_per_scene), 1.0),
         ("plans_per_demo", json!(c.plans_per_demo), 1.0),
+        ("layout_jitter_m", json!(c.layout_jitter_m), 0.0),
+        ("layout_jitter_rad", json!(c.layout_jitter_rad), 0.0),
     ]
 }
 
@@ -546,16 +560,23 @@ mod tests {
             "collect.plans_per_demo=1",
             "collect.disturbance_m=0.0",
             "collect.disturbance_rad=0.0",
+            "collect.layout_jitter_m=0.0",
+            "collect.layout_jitter_rad=0.0",
         ];
         Config::load("quick", &sets.map(String::from)).unwrap()
     }
 
     #[test]
-    fn further_draws_of_a_scene_take_new_target_poses_in_its_layout() {
+    fn further_draws_of_a_scene_take_new_target_poses_in_its_configuration() {
         let mut cfg = small();
         cfg.collect.poses_per_config = 2;
         cfg.collect.draws_per_scene = 3;
         let plan = plan(&cfg).unwrap();
+        let jittered = CollectConfig {
+            layout_jitter_m: 0.02,
+            layout_jitter_rad: 0.5,
+            ..cfg.collect.clone()
+        };
         assert_eq!(plan.align.len() + plan.skipped.len(), 6);
         let mut by_scene: BTreeMap<(usize, usize), Vec<(usize, Trial)>> = BTreeMap::new();
         for job in &plan.align {
@@ -572,6 +593,17 @@ mod tests {
             for (draw, t) in &draws {
                 assert_eq!(t.id, own.id);
                 assert_eq!(t.spec.layout, own.spec.layout, "{scene:?} draw {draw}");
+            }
+            let nudged = free_scene(scene, 1, 0, cfg.sim.greenhouse_seed, &jittered)
+                .unwrap()
+                .map(|(t, _, _)| t.spec.layout);
+            if let Some(l) = nudged {
+                assert_eq!(l.order, own.spec.layout.order, "{scene:?}");
+                assert_ne!(l, own.spec.layout, "{scene:?}: draw 1 not nudged");
+            }
+            let first = free_scene(scene, 0, 0, cfg.sim.greenhouse_seed, &jittered).unwrap();
+            if let Some((t, _, _)) = first {
+                assert_eq!(t.spec.layout, own.spec.layout, "{scene:?}: draw 0 nudged");
             }
             for (i, (_, a)) in draws.iter().enumerate() {
                 for (_, b) in &draws[i + 1..] {
