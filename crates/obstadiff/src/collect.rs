@@ -28,8 +28,8 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use obstadiff_core::dataset::{DatasetHeader, DatasetWriter, Resolution};
 use obstadiff_sim::expert::{
-    Bottleneck, CAMERA_STANDOFF_M, Demo, DemoParams, ExpertError, alignment_demo, bottleneck,
-    interaction_demo, replay_scene_index,
+    Bottleneck, CAMERA_STANDOFF_M, Demo, DemoParams, ExpertError, PlannerParams, alignment_demo,
+    bottleneck, interaction_demo, replay_scene_index,
 };
 use obstadiff_sim::trials::{TRAIN_MAX_REDRAWS, Trial, nudged_layout};
 use obstadiff_sim::{Sawyer, SimConfig, World, redrawn_training_trial, training_trial};
@@ -291,7 +291,7 @@ fn resume_point(committed: &[serde_json::Value], jobs: &[Job], dir: &Path) -> Re
 
 /// The demonstrator settings every alignment scene of the manifest records: key, value
 /// in `c`, and the value of episodes recorded before the setting existed.
-fn demonstrator_settings(c: &CollectConfig) -> [(&'static str, serde_json::Value, f64); 6] {
+fn demonstrator_settings(c: &CollectConfig) -> [(&'static str, serde_json::Value, f64); 7] {
     [
         ("disturbance_m", json!(c.disturbance_m), 0.0),
         ("disturbance_rad", json!(c.disturbance_rad), 0.0),
@@ -299,6 +299,7 @@ fn demonstrator_settings(c: &CollectConfig) -> [(&'static str, serde_json::Value
         ("plans_per_demo", json!(c.plans_per_demo), 1.0),
         ("layout_jitter_m", json!(c.layout_jitter_m), 0.0),
         ("layout_jitter_rad", json!(c.layout_jitter_rad), 0.0),
+        ("clearance_m", json!(c.clearance_m), 0.012),
     ]
 }
 
@@ -410,6 +411,10 @@ pub fn collect(
         plans_per_attempt: cfg.collect.plans_per_demo,
         disturbance_m: cfg.collect.disturbance_m,
         disturbance_rad: cfg.collect.disturbance_rad,
+        planner: PlannerParams {
+            wide_margin: cfg.collect.clearance_m,
+            ..PlannerParams::default()
+        },
         ..DemoParams::default()
     };
     let mut summary = CollectSummary {

@@ -437,6 +437,7 @@ fn drive(
             arm: env.arm(),
             ik: IkParams::default(),
             params: &p.planner,
+            wide_from: None,
         };
         let w = p.planner.rotation_weight;
         (0..p.plans_per_attempt.max(1))
@@ -539,6 +540,7 @@ pub fn expert_commands(
                 arm: env.arm(),
                 ik: IkParams::default(),
                 params: &p.planner,
+                wide_from: None,
             };
             plan(&checker, &q0, &start, &b.pose, &mut rng)
         };

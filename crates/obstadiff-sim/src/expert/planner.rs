@@ -25,6 +25,12 @@ use crate::world::World;
 pub struct PlannerParams {
     /// Clearance every robot part keeps from every obstacle along the path, metres.
     pub margin: f64,
+    /// Clearance kept where the tool is farther than `wide_margin_beyond_m` from the goal
+    /// (a teacher keeps well clear of the plants until the last centimetres into the
+    /// gap), metres; [`plan`] falls back to `margin` everywhere if no path keeps it. Equal
+    /// to `margin` = one clearance for the whole path.
+    pub wide_margin: f64,
+    pub wide_margin_beyond_m: f64,
     /// Longest tree edge, metres of [`pose_distance`].
     pub step: f64,
     /// Longest substep between two IK solves and contact checks, metres.
@@ -53,6 +59,8 @@ impl Default for PlannerParams {
     fn default() -> Self {
         PlannerParams {
             margin: 0.012,
+            wide_margin: 0.012,
+            wide_margin_beyond_m: 0.10,
             step: 0.06,
             check_step: 0.005,
             rotation_weight: 0.2,
@@ -95,19 +103,33 @@ impl PlannedPath {
 }
 
 /// Collision and IK checks along tool paths in one world.
+#[derive(Clone, Copy)]
 pub struct Checker<'a> {
     pub world: &'a World,
     pub arm: &'a Sawyer,
     pub ik: IkParams,
     pub params: &'a PlannerParams,
+    /// Where the path keeps [`PlannerParams::wide_margin`]: farther than
+    /// `wide_margin_beyond_m` from this tool position; `None` = `margin` everywhere.
+    /// [`plan`] sets it to the goal.
+    pub wide_from: Option<V3>,
 }
 
 impl Checker<'_> {
-    /// Clearance of the arm at `q` (capped at twice the margin), `None` if below the margin.
-    fn clear(&self, q: &Joints) -> Option<f64> {
-        let reach = 2.0 * self.params.margin;
+    /// Clearance the arm must keep with the tool at `pose`.
+    fn margin_at(&self, pose: &Pose) -> f64 {
+        let p = self.params;
+        match self.wide_from {
+            Some(g) if (pose.position - g).norm() > p.wide_margin_beyond_m => p.wide_margin,
+            _ => p.margin,
+        }
+    }
+
+    /// Clearance of the arm at `q` (capped at twice the margin), `None` if below `margin`.
+    fn clear(&self, q: &Joints, margin: f64) -> Option<f64> {
+        let reach = 2.0 * self.params.margin.max(self.params.wide_margin);
         let c = contact::clearance(self.world, &self.arm.fk(q).capsules(), reach);
-        (c >= self.params.margin).then_some(c)
+        (c >= margin).then_some(c)
     }
 
     /// Follows the straight tool path `from → to` from joints `q`, pushing every substep's
@@ -132,7 +154,7 @@ impl Checker<'_> {
             if jump > p.max_joint_jump || self.arm.at_limit(&next) {
                 return None;
             }
-            let c = self.clear(&next)?;
+            let c = self.clear(&next, self.margin_at(&pose))?;
             q = next;
             out.push((pose, q, c));
         }
@@ -175,8 +197,29 @@ struct Node {
 /// from there into the goal: a goal in a narrow gap of the foliage (the bottleneck, whose
 /// camera looks through the gap along tool z) is hard to hit from a random tree node but
 /// easy to enter along its axis. If that fails (also with half the entry distance), the RRT
-/// aims at the goal itself.
+/// aims at the goal itself. Where [`PlannerParams::wide_margin`] exceeds the margin, the path
+/// first has to keep it away from the goal; without such a path, the margin is enough.
 pub fn plan(
+    checker: &Checker<'_>,
+    q0: &Joints,
+    start: &Pose,
+    goal: &Pose,
+    rng: &mut ChaCha8Rng,
+) -> Option<PlannedPath> {
+    let p = checker.params;
+    let wide = Checker {
+        wide_from: Some(goal.position),
+        ..*checker
+    };
+    if p.wide_margin > p.margin
+        && let Some(path) = plan_in(&wide, q0, start, goal, rng)
+    {
+        return Some(path);
+    }
+    plan_in(checker, q0, start, goal, rng)
+}
+
+fn plan_in(
     checker: &Checker<'_>,
     q0: &Joints,
     start: &Pose,
@@ -363,4 +406,63 @@ fn smooth_positions(poses: &[Pose], passes: usize) -> Vec<Pose> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// With a wide margin the path keeps it wherever the tool is farther from the goal than
+    /// `wide_margin_beyond_m`, and the margin everywhere; with one margin for the whole path
+    /// the same scenes' plans come closer than the wide one (so the setting binds).
+    #[test]
+    fn a_wide_margin_holds_away_from_the_goal() {
+        let arm = Sawyer::new();
+        let q0 = arm.home();
+        let start = arm.tip_pose(&q0);
+        let narrow = PlannerParams::default();
+        let wide = PlannerParams {
+            wide_margin: 0.03,
+            ..narrow.clone()
+        };
+        let (mut kept, mut closer) = (0, 0);
+        for i in 0..6 {
+            let t = crate::trials::training_trial(i % 3, i, 2025).unwrap();
+            let world = World::new(t.scene());
+            let Some(b) = super::super::bottleneck(&world, &arm) else {
+                continue;
+            };
+            let checker = |params| Checker {
+                world: &world,
+                arm: &arm,
+                ik: IkParams::default(),
+                params,
+                wide_from: Some(b.pose.position),
+            };
+            let far_clearance = |path: &PlannedPath| {
+                path.poses
+                    .iter()
+                    .zip(&path.joints)
+                    .filter(|(p, _)| (p.position - b.pose.position).norm() > 0.10)
+                    .map(|(_, q)| contact::clearance(&world, &arm.fk(q).capsules(), 0.06))
+                    .fold(f64::INFINITY, f64::min)
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(i as u64);
+            if let Some(path) = plan_in(&checker(&wide), &q0, &start, &b.pose, &mut rng) {
+                assert!(far_clearance(&path) >= 0.03, "{}", t.id);
+                assert!(path.min_clearance >= narrow.margin, "{}", t.id);
+                kept += 1;
+            }
+            let mut rng = ChaCha8Rng::seed_from_u64(i as u64);
+            let one = Checker {
+                wide_from: None,
+                ..checker(&narrow)
+            };
+            if let Some(path) = plan_in(&one, &q0, &start, &b.pose, &mut rng) {
+                closer += usize::from(far_clearance(&path) < 0.03);
+            }
+        }
+        assert!(kept >= 2 && closer >= 1, "kept {kept}, closer {closer}");
+    }
 }
