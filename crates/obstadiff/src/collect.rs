@@ -322,6 +322,15 @@ fn check_settings(committed: &[serde_json::Value], cfg: &Config, dir: &Path) -> 
     Ok(())
 }
 
+/// The expert planner's settings under `[collect]`, for the demonstrator and for the
+/// expert controller at test time.
+pub fn planner_params(c: &CollectConfig) -> PlannerParams {
+    PlannerParams {
+        wide_margin: c.clearance_m,
+        ..PlannerParams::default()
+    }
+}
+
 /// What a collection did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CollectSummary {
@@ -411,10 +420,7 @@ pub fn collect(
         plans_per_attempt: cfg.collect.plans_per_demo,
         disturbance_m: cfg.collect.disturbance_m,
         disturbance_rad: cfg.collect.disturbance_rad,
-        planner: PlannerParams {
-            wide_margin: cfg.collect.clearance_m,
-            ..PlannerParams::default()
-        },
+        planner: planner_params(&cfg.collect),
         ..DemoParams::default()
     };
     let mut summary = CollectSummary {

@@ -144,6 +144,7 @@ pub fn eval_run(
             let horizon = cfg.policy.horizon;
             let params = DemoParams {
                 max_attempts: cfg.collect.max_attempts,
+                planner: crate::collect::planner_params(&cfg.collect),
                 ..DemoParams::default()
             };
             evaluate(&job(fp), |trial| {
