@@ -10,11 +10,11 @@
 //! (one exponential per element) and one backward, the derivative recomputed from the saved
 //! input. burn's `GroupNorm` is eleven ops (reshapes, two means, the centring, the square,
 //! the square root, the division, the affine), each with its backward; [`group_norm_act`]
-//! is one kernel forward and one backward (the `group_norm` module). Devices other than flex, dtypes
-//! other than `f32` and GroupNorms without affine parameters take burn's composition, so
-//! the GPU features keep working. [`conv2d()`] replaces burn-flex's direct convolution in
-//! the image encoders and ResNets by im2col + GEMM, forward and backward (the kernels and
-//! why: `fused/conv2d.rs`).
+//! is one kernel forward and one backward (module `group_norm`). Devices other than flex,
+//! dtypes other than `f32` and GroupNorms without affine parameters take burn's
+//! composition, so the GPU features keep working. [`conv2d()`] replaces burn-flex's direct
+//! convolution in the image encoders and ResNets by im2col + GEMM, forward and backward
+//! (the kernels and why: `fused/conv2d.rs`).
 
 mod conv2d;
 mod group_norm;
