@@ -109,7 +109,6 @@ impl ModuleVisitor for AddGrads<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::POSE_DIM;
 
     /// Largest difference between two gradient sets, relative to the largest gradient.
     struct Compare<'a> {
@@ -142,21 +141,7 @@ mod tests {
         let policy = PolicyConfig::tiny();
         let device = Device::flex().autodiff();
         let model = DiffusionModel::new(&policy, &device).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let size = 5;
-        let frames = size * policy.n_obs_steps;
-        let hw = policy.obs_height * policy.obs_width;
-        let actions = size * policy.horizon * POSE_DIM;
-        let mut uniform = |n: usize, lo: f32| (0..n).map(|_| rng.random_range(lo..1.0)).collect();
-        let batch = Batch {
-            size,
-            tobs: uniform(frames * 4 * hw, 0.0),
-            poses: uniform(frames * POSE_DIM, -1.0),
-            actions: uniform(actions, -1.0),
-            noisy_actions: uniform(actions, -1.0),
-            noise: uniform(actions, -1.0),
-            timesteps: vec![3, 40, 99, 0, 61],
-        };
+        let batch = Batch::random(&policy, 5, 5);
         let whole = model.loss(&batch, &policy, &device, Crop::Center).unwrap();
         let whole_loss = scalar(whole.clone().inner()).unwrap();
         let expected = GradientsParams::from_grads(whole.backward(), &model);

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 pub use crate::action_frame::ActionFrame;
+use crate::adamw::AdamWParams;
 use crate::resnet::{DpResnetEncoder, ImageInput, ResnetConfig};
 use crate::scheduler::PredictionType;
 use crate::{Error, Result};
@@ -269,6 +270,18 @@ pub struct TrainConfig {
     /// methods crop instead, see `resnet`).
     #[serde(default)]
     pub shift_px: usize,
+}
+
+impl TrainConfig {
+    /// The optimiser's constants.
+    pub fn adamw(&self) -> AdamWParams {
+        AdamWParams {
+            beta_1: self.beta1 as f32,
+            beta_2: self.beta2 as f32,
+            epsilon: self.adam_eps as f32,
+            weight_decay: self.weight_decay as f32,
+        }
+    }
 }
 
 impl Default for TrainConfig {

@@ -62,7 +62,7 @@ impl ModuleMapper for Blend {
         let decay = self.decay;
         param.map(|e| {
             let dims = e.dims();
-            e.mul_scalar(decay) + p.reshape(dims).mul_scalar(1.0 - decay)
+            crate::fused::ema_blend(e, p.reshape(dims), decay)
         })
     }
 }
@@ -85,7 +85,10 @@ impl Ema {
             current: collect.0,
             decay: self.config.decay(self.updates),
         };
-        self.model = self.model.clone().map(&mut blend);
+        // The average is taken out (a cheap copy of the training weights holds its place) so
+        // that the blend owns its tensors and writes them in place.
+        let average = std::mem::replace(&mut self.model, model.valid());
+        self.model = average.map(&mut blend);
         self.updates += 1;
     }
 }
@@ -143,7 +146,7 @@ mod tests {
     fn average_follows_optimiser_steps() {
         use crate::config::PolicyConfig;
         use crate::model::Batch;
-        use burn::optim::{AdamWConfig, GradientsParams};
+        use burn::optim::GradientsParams;
         let config = PolicyConfig::tiny();
         let ad = burn::tensor::Device::flex().autodiff();
         let mut model = DiffusionModel::new(&config, &ad).unwrap();
@@ -157,16 +160,8 @@ mod tests {
                 max_decay: 0.0,
             },
         );
-        let batch = Batch {
-            size: 1,
-            tobs: vec![0.5; 2 * 4 * 8 * 8],
-            poses: vec![0.1; 14],
-            actions: (0..16 * 7).map(|i| (i as f32 * 0.23).sin()).collect(),
-            noisy_actions: (0..16 * 7).map(|i| (i as f32 * 0.37).sin()).collect(),
-            noise: (0..16 * 7).map(|i| (i as f32 * 0.11).cos()).collect(),
-            timesteps: vec![5],
-        };
-        let mut optim = AdamWConfig::new().init();
+        let batch = Batch::random(&config, 1, 2);
+        let mut optim = crate::config::TrainConfig::default().adamw().init();
         for _ in 0..3 {
             let loss = model
                 .loss(&batch, &config, &ad, crate::resnet::Crop::Center)

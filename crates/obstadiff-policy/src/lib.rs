@@ -34,8 +34,9 @@
 //!   (post-norm, 4/4/1 layers, latent 32, `L1 + 10·KL`, AdamW 1e-5, no temporal ensembling).
 //!
 //! Training on flex runs Mish, GroupNorm → activation and the image encoders' Conv2d
-//! (im2col + GEMM) as fused kernels with handwritten backwards ([`fused`]); the same
-//! functions fall back to burn's composition on other devices.
+//! (im2col + GEMM) as fused kernels with handwritten backwards, and the AdamW and EMA
+//! updates as one pass per parameter ([`fused`], [`adamw`]); the same functions fall back
+//! to burn's composition on other devices.
 //!
 //! Actions are 7-D poses in the robot's base frame (Diffusion Policy), or with
 //! `policy.action_frame = "end-effector"` relative to the latest observed pose
@@ -51,6 +52,7 @@
 
 pub mod act;
 pub mod action_frame;
+pub mod adamw;
 pub mod batch_grads;
 pub mod checkpoint;
 pub mod config;

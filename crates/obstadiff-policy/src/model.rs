@@ -48,6 +48,28 @@ impl Batch {
             timesteps: self.timesteps[range].to_vec(),
         }
     }
+
+    /// A batch of `size` uniform random samples for `policy` (the tests' input).
+    #[cfg(test)]
+    pub(crate) fn random(policy: &PolicyConfig, size: usize, seed: u64) -> Batch {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let frames = size * policy.n_obs_steps;
+        let pixels = policy.image_input.channels() * policy.obs_height * policy.obs_width;
+        let actions = size * policy.horizon * POSE_DIM;
+        let mut uniform = |n: usize, lo: f32| (0..n).map(|_| rng.random_range(lo..1.0)).collect();
+        Batch {
+            size,
+            tobs: uniform(frames * pixels, 0.0),
+            poses: uniform(frames * POSE_DIM, -1.0),
+            actions: uniform(actions, -1.0),
+            noisy_actions: uniform(actions, -1.0),
+            noise: uniform(actions, -1.0),
+            timesteps: (0..size)
+                .map(|_| rng.random_range(0..policy.num_train_timesteps))
+                .collect(),
+        }
+    }
 }
 
 /// Encoder + U-Net.

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::{AdamWConfig, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec};
 use rand::{RngExt, SeedableRng};
@@ -196,12 +196,7 @@ impl TrainStepBench {
                 max_decay: train.ema_max_decay,
             },
         );
-        let optim = AdamWConfig::new()
-            .with_beta_1(train.beta1 as f32)
-            .with_beta_2(train.beta2 as f32)
-            .with_epsilon(train.adam_eps as f32)
-            .with_weight_decay(train.weight_decay as f32)
-            .init();
+        let optim = train.adamw().init();
         let samples = (0..train.batch_size).map(|i| i % sampler.len()).collect();
         Ok(Self {
             config: config.clone(),

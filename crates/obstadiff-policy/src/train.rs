@@ -22,7 +22,6 @@
 
 use std::path::{Path, PathBuf};
 
-use burn::optim::AdamWConfig;
 use burn::tensor::{Bytes, Device};
 use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
@@ -289,12 +288,7 @@ pub fn train(
         max_decay: train.ema_max_decay,
     };
     let mut ema = Ema::new(&model, ema_config);
-    let mut optim = AdamWConfig::new()
-        .with_beta_1(train.beta1 as f32)
-        .with_beta_2(train.beta2 as f32)
-        .with_epsilon(train.adam_eps as f32)
-        .with_weight_decay(train.weight_decay as f32)
-        .init();
+    let mut optim = train.adamw().init();
     let mut normalizer = fit_normalizer(data, &train_eps, &train_sampler, policy)?;
     let (mut step, mut best) = (0usize, Best::new());
     let mut log: Vec<EpochLog> = Vec::new();

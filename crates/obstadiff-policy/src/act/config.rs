@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::adamw::AdamWParams;
 use crate::resnet::{ImageInput, ResnetConfig};
 use crate::{Error, Result};
 
@@ -168,6 +169,16 @@ impl Default for ActTrainConfig {
 }
 
 impl ActTrainConfig {
+    /// The optimiser's constants.
+    pub fn adamw(&self) -> AdamWParams {
+        AdamWParams {
+            beta_1: self.beta1 as f32,
+            beta_2: self.beta2 as f32,
+            epsilon: self.adam_eps as f32,
+            weight_decay: self.weight_decay as f32,
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Config(m));
         if self.batch_size == 0 || self.epochs == 0 {

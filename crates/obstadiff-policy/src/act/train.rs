@@ -15,7 +15,7 @@
 use std::path::Path;
 
 use burn::module::Module;
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
 use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
@@ -152,12 +152,7 @@ pub fn train_act<D: Demonstrations + ?Sized>(
     let plain = Device::flex();
     let ad = plain.clone().autodiff();
     let mut model = ActModel::new(config, &ad)?;
-    let mut optim = AdamWConfig::new()
-        .with_beta_1(train.beta1 as f32)
-        .with_beta_2(train.beta2 as f32)
-        .with_epsilon(train.adam_eps as f32)
-        .with_weight_decay(train.weight_decay as f32)
-        .init();
+    let mut optim = train.adamw().init();
     let mut normalizer = ActNormalizer::fit(data, &train_eps)?;
     let (mut step, mut best) = (0usize, Best::new());
     let mut log: Vec<EpochLog> = Vec::new();

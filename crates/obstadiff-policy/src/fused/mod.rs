@@ -15,9 +15,14 @@
 //! composition, so the GPU features keep working. [`conv2d()`] replaces burn-flex's direct
 //! convolution in the image encoders and ResNets by im2col + GEMM, forward and backward
 //! (the kernels and why: `fused/conv2d.rs`).
+//!
+//! The optimiser's updates are here too: [`adamw_step`] (behind [`crate::adamw`]) and
+//! [`ema_blend`] write a parameter, its moments or its average in one pass, in place where
+//! the buffer is not shared, with burn's `f32` arithmetic in burn's order (`fused/update.rs`).
 
 mod conv2d;
 mod group_norm;
+mod update;
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -70,8 +75,22 @@ pub struct Conv2dSpec {
     pub padding: [usize; 2],
 }
 
-/// Mish, GroupNorm → activation and Conv2d, with their derivatives, as backend primitives
-/// (flex kernels, autodiff backwards).
+/// The constants of one AdamW step at step `t` (burn-optim's `AdamW`, no AMSGrad).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdamWStep {
+    pub beta_1: f32,
+    pub beta_2: f32,
+    pub epsilon: f32,
+    /// The bias corrections `1 − β₁ᵗ` and `1 − β₂ᵗ`.
+    pub correction_1: f32,
+    pub correction_2: f32,
+    pub lr: f32,
+    /// The decoupled weight decay's factor `1 − lr·λ`.
+    pub decay: f32,
+}
+
+/// Mish, GroupNorm → activation and Conv2d, with their derivatives, and the optimiser's
+/// parameter updates, as backend primitives (flex kernels, autodiff backwards).
 #[backend_extension(Flex, Autodiff)]
 pub trait FusedOps: Backend {
     /// `x·tanh(ln(1 + eˣ))` element-wise.
@@ -129,6 +148,21 @@ pub trait FusedOps: Backend {
         grad: FloatTensor<Self>,
         spec: Conv2dSpec,
     ) -> (FloatTensor<Self>, FloatTensor<Self>);
+    /// One AdamW step: the updated `(param, moment_1, moment_2)` (not differentiable).
+    fn adamw_step(
+        param: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        moment_1: FloatTensor<Self>,
+        moment_2: FloatTensor<Self>,
+        step: AdamWStep,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+    /// `average·keep + current·take`, the EMA update (not differentiable).
+    fn ema_blend(
+        average: FloatTensor<Self>,
+        current: FloatTensor<Self>,
+        keep: f32,
+        take: f32,
+    ) -> FloatTensor<Self>;
 }
 
 /// Above this input Mish equals `x` (and its slope 1) to `f32` precision; it also keeps
@@ -270,6 +304,63 @@ impl FusedOps for Flex {
             flex_tensor(db, [geo.c_out].into()),
         )
     }
+
+    fn adamw_step(
+        param: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        moment_1: FloatTensor<Self>,
+        moment_2: FloatTensor<Self>,
+        step: AdamWStep,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let (mut p, mut m, mut v) = (owned(param), owned(moment_1), owned(moment_2));
+        let g = grad.to_contiguous();
+        let n = g.layout().num_elements();
+        assert!(
+            [&p, &m, &v].iter().all(|t| t.layout().num_elements() == n),
+            "adamw_step: the parameter, its gradient and its moments differ in size"
+        );
+        update::adamw(
+            values_mut(&mut p),
+            values_mut(&mut m),
+            values_mut(&mut v),
+            values(&g),
+            step,
+        );
+        (p, m, v)
+    }
+
+    fn ema_blend(
+        average: FloatTensor<Self>,
+        current: FloatTensor<Self>,
+        keep: f32,
+        take: f32,
+    ) -> FloatTensor<Self> {
+        let mut a = owned(average);
+        let c = current.to_contiguous();
+        assert_eq!(
+            a.layout().num_elements(),
+            c.layout().num_elements(),
+            "ema_blend: the average and the weights differ in size"
+        );
+        update::blend(values_mut(&mut a), values(&c), keep, take);
+        a
+    }
+}
+
+/// `t` contiguous from offset 0, to be written in place: itself where it already is (its
+/// buffer is then copied on write only if shared), else a contiguous copy.
+fn owned(t: FlexTensor) -> FlexTensor {
+    if t.is_contiguous() && t.layout().start_offset() == 0 {
+        t
+    } else {
+        t.to_contiguous()
+    }
+}
+
+/// The `f32` elements of a tensor made by [`owned`], writable.
+fn values_mut(t: &mut FlexTensor) -> &mut [f32] {
+    let n = t.layout().num_elements();
+    &mut t.storage_mut::<f32>()[..n]
 }
 
 /// An `f32` flex tensor of `shape` holding `values`.
@@ -483,6 +574,43 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
         );
         (Self::from_inner(dw), Self::from_inner(db))
     }
+
+    /// Optimiser state, never tracked: computed on the inner backend.
+    fn adamw_step(
+        param: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        moment_1: FloatTensor<Self>,
+        moment_2: FloatTensor<Self>,
+        step: AdamWStep,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let (p, m, v) = B::adamw_step(
+            param.into_primitive(),
+            grad.into_primitive(),
+            moment_1.into_primitive(),
+            moment_2.into_primitive(),
+            step,
+        );
+        (
+            Self::from_inner(p),
+            Self::from_inner(m),
+            Self::from_inner(v),
+        )
+    }
+
+    /// As [`FusedOps::adamw_step`]: computed on the inner backend.
+    fn ema_blend(
+        average: FloatTensor<Self>,
+        current: FloatTensor<Self>,
+        keep: f32,
+        take: f32,
+    ) -> FloatTensor<Self> {
+        Self::from_inner(B::ema_blend(
+            average.into_primitive(),
+            current.into_primitive(),
+            keep,
+            take,
+        ))
+    }
 }
 
 /// Registers each gradient with its parent node, where that parent is tracked.
@@ -499,7 +627,7 @@ fn register<B: Backend>(
 
 /// Whether the fused kernels can run on `x`: an `f32` tensor on flex (with or without
 /// autodiff).
-fn fusable<const D: usize>(x: &Tensor<D>) -> bool {
+pub(crate) fn fusable<const D: usize>(x: &Tensor<D>) -> bool {
     x.dtype() == DType::F32 && x.device() == Device::flex()
 }
 
@@ -589,6 +717,45 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         bias.into_dispatch(),
         spec,
     ))
+}
+
+/// One AdamW step of a flex `f32` parameter (see [`fusable`]) in one pass: the updated
+/// `(param, moment_1, moment_2)`, equal to burn-optim's `AdamW` step (the caller takes
+/// that one elsewhere).
+pub fn adamw_step<const D: usize>(
+    param: Tensor<D>,
+    grad: Tensor<D>,
+    moment_1: Tensor<D>,
+    moment_2: Tensor<D>,
+    step: AdamWStep,
+) -> (Tensor<D>, Tensor<D>, Tensor<D>) {
+    let (p, m, v) = <Dispatch as FusedOps>::adamw_step(
+        param.into_dispatch(),
+        grad.into_dispatch(),
+        moment_1.into_dispatch(),
+        moment_2.into_dispatch(),
+        step,
+    );
+    (
+        Tensor::from_dispatch(p),
+        Tensor::from_dispatch(m),
+        Tensor::from_dispatch(v),
+    )
+}
+
+/// `average·decay + current·(1 − decay)`: one in-place pass on flex `f32` tensors, burn's
+/// two scaled terms elsewhere (the same `f32` arithmetic).
+pub fn ema_blend<const D: usize>(average: Tensor<D>, current: Tensor<D>, decay: f64) -> Tensor<D> {
+    if fusable(&average) && fusable(&current) {
+        Tensor::from_dispatch(<Dispatch as FusedOps>::ema_blend(
+            average.into_dispatch(),
+            current.into_dispatch(),
+            decay as f32,
+            (1.0 - decay) as f32,
+        ))
+    } else {
+        average.mul_scalar(decay) + current.mul_scalar(1.0 - decay)
+    }
 }
 
 /// Mish, `x·tanh(ln(1 + eˣ))`: the fused kernel on flex `f32` tensors (with or without
@@ -855,5 +1022,21 @@ mod tests {
                 conv.forward(x.clone()).dims()
             );
         }
+    }
+
+    /// Over several kernel chunks, bit for bit burn's two scaled terms; an average still
+    /// shared elsewhere is copied, not written in place.
+    #[test]
+    fn ema_blend_equals_burns_composition_and_copies_a_shared_average() {
+        let device = Device::flex();
+        let values = |t: &Tensor<2>| t.to_data().try_to_vec::<f32>().unwrap();
+        let average = Tensor::<2>::random([301, 227], Distribution::Normal(0.0, 1.0), &device);
+        let current = Tensor::<2>::random([301, 227], Distribution::Normal(0.0, 1.0), &device);
+        let before = values(&average);
+        let decay = 0.987_654_321;
+        let expected = average.clone().mul_scalar(decay) + current.clone().mul_scalar(1.0 - decay);
+        let blended = ema_blend(average.clone(), current, decay);
+        assert_eq!(values(&blended), values(&expected));
+        assert_eq!(values(&average), before);
     }
 }
