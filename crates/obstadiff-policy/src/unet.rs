@@ -45,6 +45,10 @@ impl UnetConfig {
 /// tensor summed over the batch (that tensor, ~40 MB per convolution at batch 32, was most
 /// of the training time), and no activation is transposed. The columns are ordered
 /// `(c, j)` so that the weight `[C_out, C, k]` is used as a transposed view, without a copy.
+/// burn's matmul backward returns each operand's gradient in that operand's layout, so the
+/// transposed operand's gradient is copied once more: the product is oriented so that the
+/// smaller side is the transposed one (the weight, or at a small batch of deep levels — the
+/// paper U-Net — the activations, `yᵀ = W · colsᵀ`; the same sums).
 /// The weights stay in burn's `Conv1d` module, so checkpoints are unchanged.
 pub fn conv1d_same(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
     let w = conv.weight.val();
@@ -61,7 +65,12 @@ pub fn conv1d_same(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
             .collect();
         Tensor::stack::<4>(shifted, 3).reshape([b * t, c * k])
     };
-    let y = cols.matmul(w.reshape([c_out, c * k]).transpose());
+    let w = w.reshape([c_out, c * k]);
+    let y = if b * t * (c_out + c * k) < c_out * c * k {
+        w.matmul(cols.transpose()).transpose()
+    } else {
+        cols.matmul(w.transpose())
+    };
     let y = match &conv.bias {
         Some(bias) => y + bias.val().unsqueeze_dim(0),
         None => y,
@@ -400,6 +409,34 @@ mod tests {
         let want = norm.forward(x.clone());
         let got = group_norm_last(&norm, x.swap_dims(1, 2)).swap_dims(1, 2);
         assert!(max_diff(want, got) < 1e-5);
+    }
+
+    /// Gradients equal burn's `Conv1d` with the product in either orientation: a batch
+    /// whose positions outweigh the weight, and one of two positions (`yᵀ = W·colsᵀ`).
+    #[test]
+    fn channel_last_conv_gradients_match_burn_in_both_orientations() {
+        let device = Device::flex().autodiff();
+        for (b, t, c, c_out) in [(4, 8, 6, 4), (1, 2, 16, 32)] {
+            let conv = Conv1dConfig::new(c, c_out, 5)
+                .with_padding(PaddingConfig1d::Explicit(2, 2))
+                .init(&device);
+            let x = normal([b, c, t], &device).require_grad();
+            let loss = |y: Tensor<3>| (y.clone() * y).sum();
+            let want = loss(conv.forward(x.clone())).backward();
+            let got =
+                loss(conv1d_same(&conv, x.clone().swap_dims(1, 2)).swap_dims(1, 2)).backward();
+            let (w, bias) = (conv.weight.val(), conv.bias.as_ref().unwrap().val());
+            let as3 = |t: Tensor<1>| t.reshape([1, 1, c_out]);
+            let pairs = [
+                (x.grad(&want), x.grad(&got)),
+                (w.grad(&want), w.grad(&got)),
+                (bias.grad(&want).map(as3), bias.grad(&got).map(as3)),
+            ];
+            for (i, (want, got)) in pairs.into_iter().enumerate() {
+                let d = max_diff(want.unwrap(), got.unwrap());
+                assert!(d < 1e-3, "{b}×{t}, gradient {i}: {d}");
+            }
+        }
     }
 
     #[test]
