@@ -23,6 +23,16 @@ pub struct AdamWParams {
 }
 
 impl AdamWParams {
+    /// From a training config's `f64` settings.
+    pub fn from_f64(beta_1: f64, beta_2: f64, epsilon: f64, weight_decay: f64) -> Self {
+        Self {
+            beta_1: beta_1 as f32,
+            beta_2: beta_2 as f32,
+            epsilon: epsilon as f32,
+            weight_decay: weight_decay as f32,
+        }
+    }
+
     /// The optimiser over a whole module.
     pub fn init(self) -> ModuleOptimizer {
         ModuleOptimizer::from(FusedAdamW {

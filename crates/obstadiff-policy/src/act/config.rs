@@ -171,12 +171,7 @@ impl Default for ActTrainConfig {
 impl ActTrainConfig {
     /// The optimiser's constants.
     pub fn adamw(&self) -> AdamWParams {
-        AdamWParams {
-            beta_1: self.beta1 as f32,
-            beta_2: self.beta2 as f32,
-            epsilon: self.adam_eps as f32,
-            weight_decay: self.weight_decay as f32,
-        }
+        AdamWParams::from_f64(self.beta1, self.beta2, self.adam_eps, self.weight_decay)
     }
 
     pub fn validate(&self) -> Result<()> {
