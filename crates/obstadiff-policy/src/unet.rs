@@ -43,8 +43,9 @@ impl UnetConfig {
 /// that every convolution is a single GEMM over all `B·T` positions: its weight gradient
 /// is then one product with inner size `B·T` instead of a per-sample `[B, C_out, C·k]`
 /// tensor summed over the batch (that tensor, ~40 MB per convolution at batch 32, was most
-/// of the training time), and no activation is transposed. The columns are ordered
-/// `(c, j)` so that the weight `[C_out, C, k]` is used as a transposed view, without a copy.
+/// of the training time), and in the usual orientation (below) no activation is
+/// transposed. The columns are ordered `(c, j)` so that the weight `[C_out, C, k]` is used
+/// as a transposed view, without a copy.
 /// burn's matmul backward returns each operand's gradient in that operand's layout, so the
 /// transposed operand's gradient is copied once more: the product is oriented so that the
 /// smaller side is the transposed one (the weight, or at a small batch of deep levels — the
