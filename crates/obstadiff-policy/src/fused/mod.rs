@@ -719,7 +719,7 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     ))
 }
 
-/// One AdamW step of a flex `f32` parameter (see [`fusable`]) in one pass: the updated
+/// One AdamW step of a parameter on flex, in `f32`, as one pass: the updated
 /// `(param, moment_1, moment_2)`, equal to burn-optim's `AdamW` step (the caller takes
 /// that one elsewhere).
 pub fn adamw_step<const D: usize>(
