@@ -11,8 +11,16 @@
 //!
 //! This burn module is what trains and what checkpoints store; inference runs the same
 //! arithmetic in plain Rust ([`crate::unet_infer`], built from this module's weights).
+//!
+//! The U-Net runs channel-last (`[B, T, C]`, the layout of the action sequence itself) so
+//! that each convolution is a product over all `B·T` positions at once
+//! ([`crate::fused::conv1d_last`]): its weight gradient is then one product with inner size
+//! `B·T` instead of a per-sample `[B, C_out, C·k]` tensor summed over the batch (that
+//! tensor, ~40 MB per convolution at batch 32, was most of the training time of burn's
+//! channel-first `Conv1d`). The weights stay in burn's `Conv1d` modules, so checkpoints
+//! are unchanged.
 
-use crate::fused::{Activation, ChannelAxis, group_norm_act, mish};
+use crate::fused::{Activation, ChannelAxis, conv1d_last, group_norm_act, mish};
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
@@ -34,49 +42,6 @@ impl UnetConfig {
     fn cond_dim(&self) -> usize {
         self.step_embed_dim + self.global_cond_dim
     }
-}
-
-/// Stride-1 Conv1d with `k / 2` zero padding on a channel-last sequence `x [B, T, C]`, as
-/// im2col + one 2-D matrix product `[B·T, C·k] × [C·k, C_out]`.
-///
-/// The U-Net runs channel-last (`[B, T, C]`, the layout of the action sequence itself) so
-/// that every convolution is a single GEMM over all `B·T` positions: its weight gradient
-/// is then one product with inner size `B·T` instead of a per-sample `[B, C_out, C·k]`
-/// tensor summed over the batch (that tensor, ~40 MB per convolution at batch 32, was most
-/// of the training time), and in the usual orientation (below) no activation is
-/// transposed. The columns are ordered `(c, j)` so that the weight `[C_out, C, k]` is used
-/// as a transposed view, without a copy.
-/// burn's matmul backward returns each operand's gradient in that operand's layout, so the
-/// transposed operand's gradient is copied once more: the product is oriented so that the
-/// smaller side is the transposed one (the weight, or at a small batch of deep levels — the
-/// paper U-Net — the activations, `yᵀ = W · colsᵀ`; the same sums).
-/// The weights stay in burn's `Conv1d` module, so checkpoints are unchanged.
-pub fn conv1d_same(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
-    let w = conv.weight.val();
-    let [b, t, c] = x.dims();
-    let [c_out, _, k] = w.dims();
-    let cols = if k == 1 {
-        x.reshape([b * t, c])
-    } else {
-        let p = k / 2;
-        let zeros = Tensor::<3>::zeros([b, p, c], &x.device());
-        let padded = Tensor::cat(vec![zeros.clone(), x, zeros], 1);
-        let shifted: Vec<Tensor<3>> = (0..k)
-            .map(|j| padded.clone().slice([0..b, j..j + t, 0..c]))
-            .collect();
-        Tensor::stack::<4>(shifted, 3).reshape([b * t, c * k])
-    };
-    let w = w.reshape([c_out, c * k]);
-    let y = if b * t * (c_out + c * k) < c_out * c * k {
-        w.matmul(cols.transpose()).transpose()
-    } else {
-        cols.matmul(w.transpose())
-    };
-    let y = match &conv.bias {
-        Some(bias) => y + bias.val().unsqueeze_dim(0),
-        None => y,
-    };
-    y.reshape([b, t, c_out])
 }
 
 /// A burn convolution module (channel-first) applied to a channel-last sequence.
@@ -126,7 +91,7 @@ impl Conv1dBlock {
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         group_norm_act(
             &self.norm,
-            conv1d_same(&self.conv, x),
+            conv1d_last(&self.conv, x),
             ChannelAxis::Last,
             Activation::Mish,
         )
@@ -177,7 +142,7 @@ impl ConditionalResidualBlock1d {
         let out = self.block1.forward(x.clone()) * scale + bias;
         let out = self.block2.forward(out);
         let res = match &self.residual {
-            Some(conv) => conv1d_same(conv, x),
+            Some(conv) => conv1d_last(conv, x),
             None => x,
         };
         out + res
@@ -327,7 +292,7 @@ impl ConditionalUnet1d {
             x = l.res2.forward(x, next());
             skips.push(x.clone());
             if let Some(ds) = &l.downsample {
-                x = channel_first(x, |x| ds.forward(x));
+                x = conv1d_last(ds, x);
             }
         }
         for m in &self.mid {
@@ -340,7 +305,7 @@ impl ConditionalUnet1d {
             x = l.res2.forward(x, next());
             x = channel_first(x, |x| l.upsample.forward(x));
         }
-        conv1d_same(&self.final_conv, self.final_block.forward(x))
+        conv1d_last(&self.final_conv, self.final_block.forward(x))
     }
 }
 
@@ -391,17 +356,27 @@ mod tests {
         Tensor::<3>::random(shape, burn::tensor::Distribution::Normal(0.0, 1.0), device)
     }
 
+    /// The U-Net's convolutions: "same" with kernels 1 and 5, the stride-2 downsample.
+    fn convs(c: usize, c_out: usize, device: &Device) -> Vec<Conv1d> {
+        [(1, 1, 0), (5, 1, 2), (3, 2, 1)]
+            .into_iter()
+            .map(|(k, stride, p)| {
+                Conv1dConfig::new(c, c_out, k)
+                    .with_stride(stride)
+                    .with_padding(PaddingConfig1d::Explicit(p, p))
+                    .init(device)
+            })
+            .collect()
+    }
+
     #[test]
     fn channel_last_conv_and_norm_match_burn() {
         let device = Device::flex();
-        for k in [1, 5] {
-            let conv = Conv1dConfig::new(6, 4, k)
-                .with_padding(PaddingConfig1d::Explicit(k / 2, k / 2))
-                .init(&device);
+        for conv in convs(6, 4, &device) {
             let x = normal([2, 6, 8], &device);
             let want = conv.forward(x.clone());
-            let got = conv1d_same(&conv, x.swap_dims(1, 2)).swap_dims(1, 2);
-            assert!(max_diff(want, got) < 1e-5, "k = {k}");
+            let got = conv1d_last(&conv, x.swap_dims(1, 2)).swap_dims(1, 2);
+            assert!(max_diff(want, got) < 1e-5, "k = {}", conv.kernel_size);
         }
         let mut norm = GroupNormConfig::new(2, 8).init(&device);
         norm.gamma = norm.gamma.map(|g| g.map(|g| g.add_scalar(0.5)));
@@ -412,30 +387,34 @@ mod tests {
         assert!(max_diff(want, got) < 1e-5);
     }
 
-    /// Gradients equal burn's `Conv1d` with the product in either orientation: a batch
-    /// whose positions outweigh the weight, and one of two positions (`yᵀ = W·colsᵀ`).
+    /// Input, weight and bias gradients equal burn's `Conv1d` for each of the U-Net's
+    /// convolutions, on a batch whose positions outweigh the weight and on one of two
+    /// positions.
     #[test]
-    fn channel_last_conv_gradients_match_burn_in_both_orientations() {
+    fn channel_last_conv_gradients_match_burn() {
         let device = Device::flex().autodiff();
         for (b, t, c, c_out) in [(4, 8, 6, 4), (1, 2, 16, 32)] {
-            let conv = Conv1dConfig::new(c, c_out, 5)
-                .with_padding(PaddingConfig1d::Explicit(2, 2))
-                .init(&device);
-            let x = normal([b, c, t], &device).require_grad();
-            let loss = |y: Tensor<3>| (y.clone() * y).sum();
-            let want = loss(conv.forward(x.clone())).backward();
-            let got =
-                loss(conv1d_same(&conv, x.clone().swap_dims(1, 2)).swap_dims(1, 2)).backward();
-            let (w, bias) = (conv.weight.val(), conv.bias.as_ref().unwrap().val());
-            let as3 = |t: Tensor<1>| t.reshape([1, 1, c_out]);
-            let pairs = [
-                (x.grad(&want), x.grad(&got)),
-                (w.grad(&want), w.grad(&got)),
-                (bias.grad(&want).map(as3), bias.grad(&got).map(as3)),
-            ];
-            for (i, (want, got)) in pairs.into_iter().enumerate() {
-                let d = max_diff(want.unwrap(), got.unwrap());
-                assert!(d < 1e-3, "{b}×{t}, gradient {i}: {d}");
+            for conv in convs(c, c_out, &device) {
+                let x = normal([b, c, t], &device).require_grad();
+                let loss = |y: Tensor<3>| (y.clone() * y).sum();
+                let want = loss(conv.forward(x.clone())).backward();
+                let got =
+                    loss(conv1d_last(&conv, x.clone().swap_dims(1, 2)).swap_dims(1, 2)).backward();
+                let (w, bias) = (conv.weight.val(), conv.bias.as_ref().unwrap().val());
+                let as3 = |t: Tensor<1>| t.reshape([1, 1, c_out]);
+                let pairs = [
+                    (x.grad(&want), x.grad(&got)),
+                    (w.grad(&want), w.grad(&got)),
+                    (bias.grad(&want).map(as3), bias.grad(&got).map(as3)),
+                ];
+                for (i, (want, got)) in pairs.into_iter().enumerate() {
+                    let d = max_diff(want.unwrap(), got.unwrap());
+                    assert!(
+                        d < 1e-3,
+                        "{b}×{t}, k {}, gradient {i}: {d}",
+                        conv.kernel_size
+                    );
+                }
             }
         }
     }

@@ -15,6 +15,7 @@ use gemm::Parallelism;
 use rayon::prelude::*;
 
 use super::Conv2dSpec;
+use super::product::{View, product};
 
 /// Sizes of one convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -151,52 +152,6 @@ impl Geometry {
     }
 }
 
-/// `dst [m, n] (+)= lhs [m, k] · rhs [k, n]`, row-major with the given row strides, or
-/// transposed operands where a stride pair says so: `(row stride, column stride)`.
-#[allow(clippy::too_many_arguments)]
-fn product(
-    (m, n, k): (usize, usize, usize),
-    dst: &mut [f32],
-    accumulate: bool,
-    lhs: &[f32],
-    (lhs_rs, lhs_cs): (usize, usize),
-    rhs: &[f32],
-    (rhs_rs, rhs_cs): (usize, usize),
-) {
-    let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
-        rows.saturating_sub(1) * rs + cols.saturating_sub(1) * cs + 1
-    };
-    assert!(dst.len() >= m * n);
-    assert!(m * k == 0 || lhs.len() >= last(lhs_rs, lhs_cs, m, k));
-    assert!(k * n == 0 || rhs.len() >= last(rhs_rs, rhs_cs, k, n));
-    // SAFETY: the asserts keep every element gemm reads (`lhs`, `rhs` at the given strides)
-    // and writes (`dst`, row-major `[m, n]`) inside its slice; `dst` is a unique borrow, so
-    // it aliases neither input.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            lhs.as_ptr(),
-            lhs_cs as isize,
-            lhs_rs as isize,
-            rhs.as_ptr(),
-            rhs_cs as isize,
-            rhs_rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            Parallelism::None,
-        );
-    }
-}
-
 /// `[N, C_out, Ho, Wo]` from `x [N, C_in, H, W]`, `weight [C_out, C_in, kh, kw]` and
 /// `bias [C_out]`.
 pub(crate) fn forward(x: &[f32], weight: &[f32], bias: &[f32], geo: Geometry) -> Vec<f32> {
@@ -214,7 +169,15 @@ pub(crate) fn forward(x: &[f32], weight: &[f32], bias: &[f32], geo: Geometry) ->
                 for (row, &b) in out.chunks_mut(p).zip(bias) {
                     row.fill(b);
                 }
-                product((geo.c_out, p, k), out, true, weight, (k, 1), col, (p, 1));
+                product(
+                    (geo.c_out, p, k),
+                    out,
+                    (p, 1),
+                    true,
+                    View::rows(weight, k),
+                    View::rows(col, p),
+                    Parallelism::None,
+                );
             },
         );
     out
@@ -233,7 +196,15 @@ pub(crate) fn input_backward(weight: &[f32], grad: &[f32], geo: Geometry) -> Vec
             || vec![0.0; k * p],
             |col, (dx, grad)| {
                 // col = Wᵀ [K, C_out] · dY_n [C_out, P]
-                product((k, p, geo.c_out), col, false, weight, (1, k), grad, (p, 1));
+                product(
+                    (k, p, geo.c_out),
+                    col,
+                    (p, 1),
+                    false,
+                    View::transposed(weight, k),
+                    View::rows(grad, p),
+                    Parallelism::None,
+                );
                 geo.col2im(col, dx);
             },
         );
@@ -257,7 +228,15 @@ pub(crate) fn params_backward(x: &[f32], grad: &[f32], geo: Geometry) -> (Vec<f3
                 geo.im2col(x, col);
                 let mut dw = vec![0.0; geo.c_out * k];
                 // dW_n = dY_n [C_out, P] · col_nᵀ [P, K]
-                product((geo.c_out, k, p), &mut dw, false, grad, (p, 1), col, (1, p));
+                product(
+                    (geo.c_out, k, p),
+                    &mut dw,
+                    (k, 1),
+                    false,
+                    View::rows(grad, p),
+                    View::transposed(col, p),
+                    Parallelism::None,
+                );
                 let db = grad
                     .chunks(p)
                     .map(|row| row.iter().map(|&g| g as f64).sum())

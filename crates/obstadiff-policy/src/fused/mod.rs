@@ -14,14 +14,18 @@
 //! dtypes other than `f32` and GroupNorms without affine parameters take burn's
 //! composition, so the GPU features keep working. [`conv2d()`] replaces burn-flex's direct
 //! convolution in the image encoders and ResNets by im2col + GEMM, forward and backward
-//! (the kernels and why: `fused/conv2d.rs`).
+//! (the kernels and why: `fused/conv2d.rs`); [`conv1d_last()`] does the same for the
+//! U-Net's channel-last sequences (`fused/conv1d.rs`). Both are one backend op,
+//! [`FusedOps::gemm_conv`], whose [`ConvSpec`] names the layout.
 //!
 //! The optimiser's updates are here too: [`adamw_step`] (behind [`crate::adamw`]) and
 //! [`ema_blend`] write a parameter, its moments or its average in one pass, in place where
 //! the buffer is not shared, with burn's `f32` arithmetic in burn's order (`fused/update.rs`).
 
+mod conv1d;
 mod conv2d;
 mod group_norm;
+mod product;
 mod update;
 
 use burn::backend::autodiff::NodeId;
@@ -33,8 +37,8 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{
     Autodiff, AutodiffBackend, Backend, Dispatch, Flex, TensorMetadata, backend_extension,
 };
-use burn::nn::conv::Conv2d;
-use burn::nn::{GroupNorm, PaddingConfig2d};
+use burn::nn::conv::{Conv1d, Conv2d};
+use burn::nn::{GroupNorm, PaddingConfig1d, PaddingConfig2d};
 use burn::tensor::{Bytes, DType, Device, Tensor, activation};
 use burn_flex::{FlexTensor, Layout};
 
@@ -73,6 +77,15 @@ pub struct GroupNormSpec {
 pub struct Conv2dSpec {
     pub stride: [usize; 2],
     pub padding: [usize; 2],
+}
+
+/// A fused convolution: its layout, stride and zero padding (the same on both sides).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvSpec {
+    /// [`conv2d()`]: `x [N, C_in, H, W]`, weight `[C_out, C_in, kh, kw]`.
+    Image(Conv2dSpec),
+    /// [`conv1d_last()`]: `x [B, T, C_in]` (channel-last), weight `[C_out, C_in, k]`.
+    Sequence { stride: usize, padding: usize },
 }
 
 /// The constants of one AdamW step at step `t` (burn-optim's `AdamW`, no AMSGrad).
@@ -124,29 +137,28 @@ pub trait FusedOps: Backend {
         grad: FloatTensor<Self>,
         spec: GroupNormSpec,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
-    /// `x [N, C_in, H, W]` convolved with `weight [C_out, C_in, kh, kw]` plus `bias
-    /// [C_out]`.
-    fn gemm_conv2d(
+    /// `x` convolved with `weight` plus `bias [C_out]`, in the layout of `spec`.
+    fn gemm_conv(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
-        spec: Conv2dSpec,
+        spec: ConvSpec,
     ) -> FloatTensor<Self>;
-    /// The gradient of [`FusedOps::gemm_conv2d`] with respect to `x` for the output gradient
+    /// The gradient of [`FusedOps::gemm_conv`] with respect to `x` for the output gradient
     /// `grad` (`x` gives only its shape).
-    fn gemm_conv2d_input_backward(
+    fn gemm_conv_input_backward(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         grad: FloatTensor<Self>,
-        spec: Conv2dSpec,
+        spec: ConvSpec,
     ) -> FloatTensor<Self>;
-    /// The gradients `(dweight, dbias)` of [`FusedOps::gemm_conv2d`] for the output gradient
+    /// The gradients `(dweight, dbias)` of [`FusedOps::gemm_conv`] for the output gradient
     /// `grad`.
-    fn gemm_conv2d_params_backward(
+    fn gemm_conv_params_backward(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         grad: FloatTensor<Self>,
-        spec: Conv2dSpec,
+        spec: ConvSpec,
     ) -> (FloatTensor<Self>, FloatTensor<Self>);
     /// One AdamW step: the updated `(param, moment_1, moment_2)` (not differentiable).
     fn adamw_step(
@@ -262,11 +274,11 @@ impl FusedOps for Flex {
         )
     }
 
-    fn gemm_conv2d(
+    fn gemm_conv(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
-        spec: Conv2dSpec,
+        spec: ConvSpec,
     ) -> FloatTensor<Self> {
         let geo = conv_geometry(&x, &weight, spec);
         let (x, weight, bias) = (
@@ -274,34 +286,51 @@ impl FusedOps for Flex {
             weight.to_contiguous(),
             bias.to_contiguous(),
         );
-        let y = conv2d::forward(values(&x), values(&weight), values(&bias), geo);
-        flex_tensor(y, [geo.batch, geo.c_out, geo.ho, geo.wo].into())
+        let (x, weight, bias) = (values(&x), values(&weight), values(&bias));
+        match geo {
+            ConvGeometry::Image(g) => flex_tensor(
+                conv2d::forward(x, weight, bias, g),
+                [g.batch, g.c_out, g.ho, g.wo].into(),
+            ),
+            ConvGeometry::Sequence(g) => flex_tensor(
+                conv1d::forward(x, weight, bias, g),
+                [g.batch, g.out_len, g.c_out].into(),
+            ),
+        }
     }
 
-    fn gemm_conv2d_input_backward(
+    fn gemm_conv_input_backward(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         grad: FloatTensor<Self>,
-        spec: Conv2dSpec,
+        spec: ConvSpec,
     ) -> FloatTensor<Self> {
         let geo = conv_geometry(&x, &weight, spec);
         let (weight, grad) = (weight.to_contiguous(), grad.to_contiguous());
-        let dx = conv2d::input_backward(values(&weight), values(&grad), geo);
+        let (weight, grad) = (values(&weight), values(&grad));
+        let dx = match geo {
+            ConvGeometry::Image(g) => conv2d::input_backward(weight, grad, g),
+            ConvGeometry::Sequence(g) => conv1d::input_backward(weight, grad, g),
+        };
         flex_tensor(dx, x.shape())
     }
 
-    fn gemm_conv2d_params_backward(
+    fn gemm_conv_params_backward(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         grad: FloatTensor<Self>,
-        spec: Conv2dSpec,
+        spec: ConvSpec,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
         let geo = conv_geometry(&x, &weight, spec);
-        let (x, grad) = (x.to_contiguous(), grad.to_contiguous());
-        let (dw, db) = conv2d::params_backward(values(&x), values(&grad), geo);
+        let (xc, grad) = (x.to_contiguous(), grad.to_contiguous());
+        let (xv, grad) = (values(&xc), values(&grad));
+        let ((dw, db), c_out) = match geo {
+            ConvGeometry::Image(g) => (conv2d::params_backward(xv, grad, g), g.c_out),
+            ConvGeometry::Sequence(g) => (conv1d::params_backward(xv, grad, g), g.c_out),
+        };
         (
             flex_tensor(dw, weight.shape()),
-            flex_tensor(db, [geo.c_out].into()),
+            flex_tensor(db, [c_out].into()),
         )
     }
 
@@ -372,11 +401,29 @@ fn flex_tensor(values: Vec<f32>, shape: burn::tensor::Shape) -> FlexTensor {
     )
 }
 
-/// The geometry of a fused convolution; its shapes were checked by [`fused_conv_spec`].
-fn conv_geometry(x: &FlexTensor, weight: &FlexTensor, spec: Conv2dSpec) -> conv2d::Geometry {
-    conv2d::Geometry::of(&x.shape(), &weight.shape(), spec).unwrap_or_else(|| {
+/// The sizes of a fused convolution of either layout.
+enum ConvGeometry {
+    Image(conv2d::Geometry),
+    Sequence(conv1d::Geometry),
+}
+
+impl ConvGeometry {
+    fn of(x: &[usize], weight: &[usize], spec: ConvSpec) -> Option<Self> {
+        match spec {
+            ConvSpec::Image(s) => conv2d::Geometry::of(x, weight, s).map(Self::Image),
+            ConvSpec::Sequence { stride, padding } => {
+                conv1d::Geometry::of(x, weight, stride, padding).map(Self::Sequence)
+            }
+        }
+    }
+}
+
+/// The geometry of a fused convolution; its shapes were checked by [`conv2d()`] or
+/// [`conv1d_last()`] before.
+fn conv_geometry(x: &FlexTensor, weight: &FlexTensor, spec: ConvSpec) -> ConvGeometry {
+    ConvGeometry::of(&x.shape(), &weight.shape(), spec).unwrap_or_else(|| {
         panic!(
-            "conv2d: input {:?} does not fit weight {:?} with {spec:?}",
+            "fused convolution: input {:?} does not fit weight {:?} with {spec:?}",
             x.shape(),
             weight.shape()
         )
@@ -490,18 +537,18 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
         )
     }
 
-    fn gemm_conv2d(
+    fn gemm_conv(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
-        spec: Conv2dSpec,
+        spec: ConvSpec,
     ) -> FloatTensor<Self> {
         #[derive(Debug)]
-        struct Conv2dOp;
+        struct ConvOp;
 
-        impl<B: Backend + FusedOps> Backward<B, 3> for Conv2dOp {
+        impl<B: Backend + FusedOps> Backward<B, 3> for ConvOp {
             /// The input (for the weight gradient) and the weight (for the input gradient).
-            type State = (FloatTensor<B>, FloatTensor<B>, Conv2dSpec);
+            type State = (FloatTensor<B>, FloatTensor<B>, ConvSpec);
 
             fn backward(
                 self,
@@ -514,16 +561,12 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
                 let [px, pweight, pbias] = ops.parents.map(|p| p.map(|n| n.id));
                 // The first layer's input is data: no input gradient to compute.
                 if let Some(id) = px {
-                    let dx = B::gemm_conv2d_input_backward(
-                        x.clone(),
-                        weight.clone(),
-                        grad.clone(),
-                        spec,
-                    );
+                    let dx =
+                        B::gemm_conv_input_backward(x.clone(), weight.clone(), grad.clone(), spec);
                     grads.register::<B>(id, dx);
                 }
                 if pweight.is_some() || pbias.is_some() {
-                    let (dw, db) = B::gemm_conv2d_params_backward(x, weight, grad, spec);
+                    let (dw, db) = B::gemm_conv_params_backward(x, weight, grad, spec);
                     register::<B>(grads, [(pweight, dw), (pbias, db)]);
                 }
             }
@@ -535,23 +578,23 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
             weight.into_primitive(),
             bias.into_primitive(),
         );
-        match Conv2dOp.prepare::<C>(nodes).compute_bound().stateful() {
+        match ConvOp.prepare::<C>(nodes).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
-                let out = B::gemm_conv2d(x.clone(), weight.clone(), bias, spec);
+                let out = B::gemm_conv(x.clone(), weight.clone(), bias, spec);
                 prep.finish((x, weight, spec), out)
             }
-            OpsKind::UnTracked(prep) => prep.finish(B::gemm_conv2d(x, weight, bias, spec)),
+            OpsKind::UnTracked(prep) => prep.finish(B::gemm_conv(x, weight, bias, spec)),
         }
     }
 
     /// As [`FusedOps::group_norm_act_backward`]: constants, not differentiable again.
-    fn gemm_conv2d_input_backward(
+    fn gemm_conv_input_backward(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         grad: FloatTensor<Self>,
-        spec: Conv2dSpec,
+        spec: ConvSpec,
     ) -> FloatTensor<Self> {
-        Self::from_inner(B::gemm_conv2d_input_backward(
+        Self::from_inner(B::gemm_conv_input_backward(
             x.into_primitive(),
             weight.into_primitive(),
             grad.into_primitive(),
@@ -560,13 +603,13 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
     }
 
     /// As [`FusedOps::group_norm_act_backward`]: constants, not differentiable again.
-    fn gemm_conv2d_params_backward(
+    fn gemm_conv_params_backward(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         grad: FloatTensor<Self>,
-        spec: Conv2dSpec,
+        spec: ConvSpec,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
-        let (dw, db) = B::gemm_conv2d_params_backward(
+        let (dw, db) = B::gemm_conv_params_backward(
             x.into_primitive(),
             weight.into_primitive(),
             grad.into_primitive(),
@@ -703,17 +746,59 @@ fn fused_conv_spec(conv: &Conv2d, x: &Tensor<4>) -> Option<Conv2dSpec> {
 /// without autodiff), burn's convolution elsewhere (other devices, groups, dilation,
 /// `Same` or asymmetric padding).
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    let Some(spec) = fused_conv_spec(conv, &x) else {
-        return conv.forward(x);
+    match fused_conv_spec(conv, &x) {
+        Some(spec) => fused_conv(
+            x,
+            &conv.weight.val(),
+            conv.bias.as_ref(),
+            ConvSpec::Image(spec),
+        ),
+        None => conv.forward(x),
+    }
+}
+
+/// `conv` on a channel-last sequence `x [B, T, C_in]` → `[B, T_out, C_out]`: im2col + GEMM
+/// forward and backward on flex `f32` tensors (kernels and why: `fused/conv1d.rs`), burn's
+/// channel-first convolution between two transposes elsewhere (other devices, groups,
+/// dilation, `Same` or asymmetric padding).
+pub fn conv1d_last(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
+    let padding = match conv.padding {
+        PaddingConfig1d::Valid => Some(0),
+        PaddingConfig1d::Explicit(left, right) if left == right => Some(left),
+        _ => None,
     };
     let weight = conv.weight.val();
-    let bias = match &conv.bias {
+    let spec = padding.map(|padding| ConvSpec::Sequence {
+        stride: conv.stride,
+        padding,
+    });
+    match spec {
+        Some(spec)
+            if fusable(&x)
+                && conv.groups == 1
+                && conv.dilation == 1
+                && ConvGeometry::of(&x.dims(), &weight.dims(), spec).is_some() =>
+        {
+            fused_conv(x, &weight, conv.bias.as_ref(), spec)
+        }
+        _ => conv.forward(x.swap_dims(1, 2)).swap_dims(1, 2),
+    }
+}
+
+/// The fused convolution of `x` with `weight` and `bias` (zeros without one).
+fn fused_conv<const D: usize>(
+    x: Tensor<D>,
+    weight: &Tensor<D>,
+    bias: Option<&burn::module::Param<Tensor<1>>>,
+    spec: ConvSpec,
+) -> Tensor<D> {
+    let bias = match bias {
         Some(b) => b.val(),
         None => Tensor::zeros([weight.dims()[0]], &x.device()),
     };
-    Tensor::from_dispatch(<Dispatch as FusedOps>::gemm_conv2d(
+    Tensor::from_dispatch(<Dispatch as FusedOps>::gemm_conv(
         x.into_dispatch(),
-        weight.into_dispatch(),
+        weight.clone().into_dispatch(),
         bias.into_dispatch(),
         spec,
     ))
