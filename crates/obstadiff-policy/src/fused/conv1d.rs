@@ -7,12 +7,15 @@
 //! step's `perf` samples) — and its backward `k` zero-filled slice gradients summed. Here
 //! the im2col `cols [B·T_out, C_in·k]` is written directly, row `(b, t)` holding input row
 //! `t·stride − pad + j` at columns `c·k + j` (zeros outside the sequence): the order of the
-//! weight `[C_out, C_in, k]`, which every product reads in place (a tap-major im2col would
-//! need the weight permuted, or read `k` times at stride `k`: slower for the paper U-Net's
-//! 2048-channel weights at small batches, measured). One product each: `y = bias + cols ·
-//! Wᵀ`, `dW = dYᵀ · cols`, `dcols = dY · W`, `dx = col2im(dcols)`, `db = Σ_rows dY`. The
-//! im2col is recomputed from the saved input in the backward; a `k = 1`, stride-1,
-//! unpadded convolution uses `x` itself as its `cols`.
+//! weight `[C_out, C_in, k]`, which every product reads in place. One product each:
+//! `y = bias + cols · Wᵀ`, `dW = dYᵀ · cols`, `dcols = dY · W`, `dx = col2im(dcols)`,
+//! `db = Σ_rows dY`. The im2col is recomputed from the saved input in the backward; a
+//! `k = 1`, stride-1, unpadded convolution uses `x` itself as its `cols`.
+//!
+//! A tap-major im2col (rows of contiguous copies) would need the weight permuted, or read
+//! once per tap at stride `k`; the latter made the paper preset's batch-4 training step
+//! slower than burn's composition (0.59 against 0.65 samples/s), where this order gave 0.73
+//! against 0.50 (each pair run in the same minutes, on a noisy machine).
 
 use std::borrow::Cow;
 

@@ -6,9 +6,9 @@ use gemm::Parallelism;
 /// (a transposed operand swaps them).
 #[derive(Clone, Copy)]
 pub(super) struct View<'a> {
-    pub data: &'a [f32],
-    pub rs: usize,
-    pub cs: usize,
+    data: &'a [f32],
+    rs: usize,
+    cs: usize,
 }
 
 impl<'a> View<'a> {
