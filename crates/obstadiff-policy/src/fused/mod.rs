@@ -322,11 +322,11 @@ impl FusedOps for Flex {
         spec: ConvSpec,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
         let geo = conv_geometry(&x, &weight, spec);
-        let (xc, grad) = (x.to_contiguous(), grad.to_contiguous());
-        let (xv, grad) = (values(&xc), values(&grad));
+        let (x, grad) = (x.to_contiguous(), grad.to_contiguous());
+        let (x, grad) = (values(&x), values(&grad));
         let ((dw, db), c_out) = match geo {
-            ConvGeometry::Image(g) => (conv2d::params_backward(xv, grad, g), g.c_out),
-            ConvGeometry::Sequence(g) => (conv1d::params_backward(xv, grad, g), g.c_out),
+            ConvGeometry::Image(g) => (conv2d::params_backward(x, grad, g), g.c_out),
+            ConvGeometry::Sequence(g) => (conv1d::params_backward(x, grad, g), g.c_out),
         };
         (
             flex_tensor(dw, weight.shape()),
@@ -762,27 +762,25 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 /// channel-first convolution between two transposes elsewhere (other devices, groups,
 /// dilation, `Same` or asymmetric padding).
 pub fn conv1d_last(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
+    match fused_conv1d_spec(conv, &x) {
+        Some(spec) => fused_conv(x, &conv.weight.val(), conv.bias.as_ref(), spec),
+        None => conv.forward(x.swap_dims(1, 2)).swap_dims(1, 2),
+    }
+}
+
+/// [`fused_conv_spec`] for a `Conv1d` on a channel-last `x [B, T, C_in]`.
+fn fused_conv1d_spec(conv: &Conv1d, x: &Tensor<3>) -> Option<ConvSpec> {
     let padding = match conv.padding {
-        PaddingConfig1d::Valid => Some(0),
-        PaddingConfig1d::Explicit(left, right) if left == right => Some(left),
-        _ => None,
+        PaddingConfig1d::Valid => 0,
+        PaddingConfig1d::Explicit(left, right) if left == right => left,
+        _ => return None,
     };
-    let weight = conv.weight.val();
-    let spec = padding.map(|padding| ConvSpec::Sequence {
+    let spec = ConvSpec::Sequence {
         stride: conv.stride,
         padding,
-    });
-    match spec {
-        Some(spec)
-            if fusable(&x)
-                && conv.groups == 1
-                && conv.dilation == 1
-                && ConvGeometry::of(&x.dims(), &weight.dims(), spec).is_some() =>
-        {
-            fused_conv(x, &weight, conv.bias.as_ref(), spec)
-        }
-        _ => conv.forward(x.swap_dims(1, 2)).swap_dims(1, 2),
-    }
+    };
+    let fits = ConvGeometry::of(&x.dims(), &conv.weight.val().dims(), spec).is_some();
+    (fusable(x) && conv.groups == 1 && conv.dilation == 1 && fits).then_some(spec)
 }
 
 /// The fused convolution of `x` with `weight` and `bias` (zeros without one).
@@ -1106,6 +1104,19 @@ mod tests {
                 conv2d(&conv, x.clone()).dims(),
                 conv.forward(x.clone()).dims()
             );
+        }
+        use burn::nn::conv::Conv1dConfig;
+        let seq = Tensor::<3>::random([2, 8, 4], burn::tensor::Distribution::Default, &device);
+        let grouped = Conv1dConfig::new(4, 4, 3).with_groups(2).init(&device);
+        let dilated = Conv1dConfig::new(4, 4, 3).with_dilation(2).init(&device);
+        let asymmetric = Conv1dConfig::new(4, 4, 3)
+            .with_padding(PaddingConfig1d::Explicit(1, 0))
+            .init(&device);
+        for conv in [grouped, dilated, asymmetric] {
+            assert!(fused_conv1d_spec(&conv, &seq).is_none());
+            let want = conv.forward(seq.clone().swap_dims(1, 2)).swap_dims(1, 2);
+            let got = conv1d_last(&conv, seq.clone());
+            assert_eq!(got.to_data(), want.to_data());
         }
     }
 
