@@ -81,6 +81,31 @@ pub fn pose_distance(a: &Pose, b: &Pose, rotation_weight: f64) -> f64 {
     a.distance(b) + rotation_weight * a.angle_to(b)
 }
 
+/// The first of the poses nearest to `to` in [`pose_distance`], and that distance.
+///
+/// The scan over the tree is the planner's largest cost outside the contact checks (the
+/// rotation angle is an `atan2`), so a pose whose position distance alone is no shorter
+/// than the best so far is skipped: its full distance cannot be shorter either, so the
+/// result is the same as taking the minimum of every distance.
+fn nearest<'a>(
+    poses: impl Iterator<Item = &'a Pose>,
+    to: &Pose,
+    rotation_weight: f64,
+) -> Option<(usize, f64)> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, pose) in poses.enumerate() {
+        let position = pose.distance(to);
+        if best.is_some_and(|(_, b)| position >= b) {
+            continue;
+        }
+        let d = pose_distance(pose, to, rotation_weight);
+        if best.is_none_or(|(_, b)| d < b) {
+            best = Some((i, d));
+        }
+    }
+    best
+}
+
 /// A collision-checked tool path with the joints the environment will reach on it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlannedPath {
@@ -296,15 +321,10 @@ fn rrt(
         } else {
             random_pose(start, goal, p, rng)
         };
-        let nearest = (0..nodes.len())
-            .min_by(|&a, &b| {
-                let da = pose_distance(&nodes[a].pose, &sample, w);
-                let db = pose_distance(&nodes[b].pose, &sample, w);
-                da.total_cmp(&db)
-            })
-            .unwrap_or(0);
+        let Some((nearest, d)) = nearest(nodes.iter().map(|n| &n.pose), &sample, w) else {
+            break; // unreachable: the tree always holds the root
+        };
         let from = nodes[nearest].pose;
-        let d = pose_distance(&from, &sample, w);
         let reaches = d <= p.step;
         let to = if reaches {
             sample
@@ -412,6 +432,44 @@ fn smooth_positions(poses: &[Pose], passes: usize) -> Vec<Pose> {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    /// The pruned scan picks what the minimum over every distance picks, the first of
+    /// equal ones included (random trees of poses with large turns, and repeated poses).
+    #[test]
+    fn nearest_is_the_first_minimum_of_pose_distance() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let p = PlannerParams::default();
+        let (start, goal) = (
+            Pose::new(
+                V3::new(0.4, -0.3, 0.2),
+                nalgebra::UnitQuaternion::identity(),
+            ),
+            Pose::new(
+                V3::new(0.7, 0.3, 0.4),
+                nalgebra::UnitQuaternion::from_euler_angles(1.0, -0.5, 2.0),
+            ),
+        );
+        for n in [1, 2, 10, 200] {
+            let mut poses: Vec<Pose> = (0..n)
+                .map(|_| random_pose(&start, &goal, &p, &mut rng))
+                .collect();
+            poses.push(poses[n / 2]);
+            for _ in 0..50 {
+                let to = random_pose(&start, &goal, &p, &mut rng);
+                for w in [0.0, 0.2, 5.0] {
+                    let brute = poses
+                        .iter()
+                        .map(|q| pose_distance(q, &to, w))
+                        .enumerate()
+                        .min_by(|a, b| a.1.total_cmp(&b.1));
+                    assert_eq!(nearest(poses.iter(), &to, w), brute);
+                }
+                let own = nearest(poses.iter(), &poses[n / 2], 0.2).map(|(i, _)| i);
+                assert_eq!(own, Some(n / 2), "the first of two equal poses");
+            }
+        }
+        assert_eq!(nearest([].iter(), &start, 0.2), None);
+    }
 
     /// With a wide margin the path keeps it wherever the tool is farther from the goal than
     /// `wide_margin_beyond_m`, and the margin everywhere; with one margin for the whole path
