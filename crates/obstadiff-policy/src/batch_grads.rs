@@ -1,4 +1,4 @@
-//! Gradients of one training batch, computed as [`BATCH_PARTS`] parts on their own threads.
+//! Gradients of one training batch, computed as [`BATCH_PARTS`] parts in parallel.
 //!
 //! burn-flex 0.22.1 runs element-wise ops (GroupNorm's arithmetic, Mish, the loss) on the
 //! calling thread and only convolutions and matrix products on its rayon pool, which left
@@ -7,12 +7,19 @@
 //! graph, as burn serialises the backward passes of one graph). A part's loss is
 //! weighted by its share of the batch, so the summed gradients are those of the whole
 //! batch's mean loss (the model has no batch statistics: GroupNorm normalises per sample).
+//!
+//! The parts are tasks of the same rayon pool as burn's kernels, not threads of their own:
+//! two part threads beside a pool of one thread per core kept twice as many threads busy
+//! as there are cores, and on 2 cores the pool tasks train 16–18 % more samples per second
+//! (crate README). A part's backward pass holds only its own graph's lock while its kernels
+//! wait on the pool, so the other part, if stolen onto that thread, never waits for it.
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use crate::config::PolicyConfig;
 use crate::epochs::scalar;
@@ -58,20 +65,11 @@ pub fn batch_gradients(
     if parts == 1 {
         return part(0, crop_rngs.pop().flatten());
     }
-    let results: Vec<Result<(GradientsParams, f64)>> = std::thread::scope(|s| {
-        let handles: Vec<_> = crop_rngs
-            .into_iter()
-            .enumerate()
-            .map(|(i, rng)| s.spawn(move || part(i, rng)))
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| {
-                h.join()
-                    .unwrap_or_else(|_| Err(Error::Data("a training thread panicked".into())))
-            })
-            .collect()
-    });
+    let results: Vec<Result<(GradientsParams, f64)>> = crop_rngs
+        .into_par_iter()
+        .enumerate()
+        .map(|(i, rng)| part(i, rng))
+        .collect();
     let mut results = results.into_iter();
     let (mut sum, mut loss) = results
         .next()
