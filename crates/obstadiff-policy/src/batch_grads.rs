@@ -68,7 +68,10 @@ pub fn batch_gradients(
     let results: Vec<Result<(GradientsParams, f64)>> = crop_rngs
         .into_par_iter()
         .enumerate()
-        .map(|(i, rng)| part(i, rng))
+        .map(|(i, rng)| {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| part(i, rng)))
+                .unwrap_or_else(|_| Err(Error::Data("a training batch part panicked".into())))
+        })
         .collect();
     let mut results = results.into_iter();
     let (mut sum, mut loss) = results
