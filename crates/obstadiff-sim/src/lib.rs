@@ -7,7 +7,8 @@
 //!   carries a label (background / obstacle / target), a contact role and an appearance;
 //!   scenes are built from a seeded [`scene::SceneSpec`] and serialise to JSON.
 //! - [`trials`]: the three training obstacle configurations × 30 target poses and the
-//!   TPG (20), OLG (21) and TAG (20) trial sets, deterministic and disjoint from training.
+//!   TPG (20), OLG (21) and TAG (20) trial sets, deterministic and disjoint from training;
+//!   [`benchmark`]: each trial as evaluated, with a reachable target pose.
 //! - [`camera`] / [`render`]: a wrist-mounted RealSense D455 model (640×480, published
 //!   field of view, range, stereo noise, dropout at thin structures and occlusion
 //!   edges), ray cast over a BVH of analytic primitives ([`geometry`], [`bvh`]), parallel
@@ -22,6 +23,7 @@
 //! camera is mounted so that the gripper stays out of view); leaves are rigid.
 
 pub mod arm;
+pub mod benchmark;
 pub mod bvh;
 pub mod camera;
 pub mod config;
@@ -38,6 +40,7 @@ pub mod trials;
 pub mod world;
 
 pub use arm::{Joints, Sawyer};
+pub use benchmark::{BenchmarkTrial, benchmark_trial};
 pub use config::SimConfig;
 pub use env::GreenhouseEnv;
 pub use scene::{Scene, SceneSpec};

@@ -10,12 +10,13 @@
 //! Target positions come from a Halton sequence over the target region; training uses
 //! indices 1..=90, TPG 101..=110, TAG 201..=220, so no evaluation pose is a training pose.
 //!
-//! The human teacher picks 30 *reachable* target poses per configuration. Where a training
-//! scene's pose leaves the expert no bottleneck pose, the collection redraws it
-//! ([`redrawn_training_trial`]): same obstacle configuration, same id and fruit
-//! orientation, a new fruit position uniform over the target region drawn from the scene
-//! seed with the redraw counter folded in (so also new target-plant leaves and light), at
-//! most [`TRAIN_MAX_REDRAWS`] times. The evaluation trials are never redrawn.
+//! The human teacher picks 30 *reachable* target poses per configuration, and whoever sets
+//! up an evaluation trial picks a reachable one too. Where a scene's pose leaves the expert
+//! no bottleneck pose, it is redrawn ([`redrawn_trial`]): same id, obstacle layout, fruit
+//! orientation and variety, a new fruit position uniform over the target region drawn
+//! from the scene seed with the redraw counter folded in (so also new target-plant leaves
+//! and light), at most [`MAX_TARGET_REDRAWS`] times — by the collection for the training
+//! scenes, by [`crate::benchmark`] for the trials as evaluated.
 
 use obstadiff_core::env::{Setting, TrialId};
 use rand::{RngExt, SeedableRng};
@@ -31,9 +32,9 @@ pub const TRAIN_CONFIGS: usize = 3;
 /// Target poses per training configuration.
 pub const TRAIN_POSES_PER_CONFIG: usize = 30;
 
-/// Most redraws of one training scene's target pose (see [`redrawn_training_trial`]).
-/// With greenhouse seed 2025 no scene needs more than a few (see the crate README).
-pub const TRAIN_MAX_REDRAWS: usize = 12;
+/// Most redraws of one scene's target pose (see [`redrawn_trial`]). With greenhouse seed
+/// 2025 no scene needs more than a few (see the crate README).
+pub const MAX_TARGET_REDRAWS: usize = 12;
 
 const TRAIN_ORDERS: [[Species; 3]; 3] = [[B, T, S], [T, S, B], [S, B, T]];
 const TRAIN_SHIFTS: [[f64; 2]; 3] = [[0.0, 0.0], [0.02, -0.03], [-0.02, 0.03]];
@@ -153,17 +154,11 @@ pub fn nudged_layout(
     }
 }
 
-/// The training scene of [`training_trial`] with its target pose redrawn `redraw` times:
-/// `redraw = 0` is that scene itself; otherwise the same id, obstacle layout and fruit
-/// orientation, with the scene seed `splitmix64(scene_seed ^ redraw · φ)` (target-plant
-/// leaves and light) and a fruit position drawn uniformly over [`TARGET_REGION`] from it.
-pub fn redrawn_training_trial(
-    config: usize,
-    index: usize,
-    redraw: usize,
-    greenhouse_seed: u64,
-) -> Result<Trial, SimError> {
-    let mut t = training_trial(config, index, greenhouse_seed)?;
+/// `t` with its target pose redrawn `redraw` times: `redraw = 0` is `t` itself; otherwise
+/// the same id, obstacle layout, fruit orientation and variety, with the scene seed
+/// `splitmix64(scene_seed ^ redraw · φ)` (target-plant leaves and light) and a fruit
+/// position drawn uniformly over [`TARGET_REGION`] from it.
+pub fn redrawn_trial(mut t: Trial, redraw: usize) -> Trial {
     if redraw > 0 {
         let seed = crate::noise::splitmix64(
             t.spec.scene_seed ^ (redraw as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
@@ -173,7 +168,21 @@ pub fn redrawn_training_trial(
         t.spec.scene_seed = seed;
         t.spec.target.position = std::array::from_fn(|k| rng.random_range(lo[k]..hi[k]));
     }
-    Ok(t)
+    t
+}
+
+/// The training scene of [`training_trial`] with its target pose redrawn `redraw` times
+/// ([`redrawn_trial`]).
+pub fn redrawn_training_trial(
+    config: usize,
+    index: usize,
+    redraw: usize,
+    greenhouse_seed: u64,
+) -> Result<Trial, SimError> {
+    Ok(redrawn_trial(
+        training_trial(config, index, greenhouse_seed)?,
+        redraw,
+    ))
 }
 
 /// The trial named `id`.
@@ -341,7 +350,7 @@ mod tests {
         assert_eq!(redrawn_training_trial(2, 7, 0, SEED).unwrap(), own);
         let (lo, hi) = TARGET_REGION;
         let mut positions = vec![own.spec.target.position];
-        for r in 1..=TRAIN_MAX_REDRAWS {
+        for r in 1..=MAX_TARGET_REDRAWS {
             let t = redrawn_training_trial(2, 7, r, SEED).unwrap();
             assert_eq!(t, redrawn_training_trial(2, 7, r, SEED).unwrap());
             assert_eq!((t.id, t.spec.layout), (own.id, own.spec.layout));

@@ -11,7 +11,7 @@
 //! up on, is redrawn (`obstadiff_sim::redrawn_training_trial`), so the collection holds
 //! `n_configs × poses_per_config × draws_per_scene` demonstrations (90 on both presets);
 //! each manifest scene records its `target_draw` and `target_redraws`. Draw `k` of a scene
-//! takes its target poses from redraw `k · (TRAIN_MAX_REDRAWS + 1)` on: draw 0 is the
+//! takes its target poses from redraw `k · (MAX_TARGET_REDRAWS + 1)` on: draw 0 is the
 //! scene's own pose, the others new fruit positions, target-plant leaves and light in the
 //! same obstacle configuration, its plants nudged by `collect.layout_jitter_*` (0 = the
 //! same layout).
@@ -31,7 +31,7 @@ use obstadiff_sim::expert::{
     Bottleneck, CAMERA_STANDOFF_M, Demo, DemoParams, ExpertError, PlannerParams, alignment_demo,
     bottleneck, interaction_demo, replay_scene_index,
 };
-use obstadiff_sim::trials::{TRAIN_MAX_REDRAWS, Trial, nudged_layout};
+use obstadiff_sim::trials::{MAX_TARGET_REDRAWS, Trial, nudged_layout};
 use obstadiff_sim::{Sawyer, SimConfig, World, redrawn_training_trial, training_trial};
 use rayon::prelude::*;
 use serde_json::json;
@@ -84,7 +84,7 @@ struct Recorded {
 
 /// The first of training scene `(config, index)`'s target poses of draw `draw` from redraw
 /// `from` on that has a bottleneck pose, with its redraw count within the draw; `None` if
-/// none up to `TRAIN_MAX_REDRAWS` has. Draws after the first stand in the scene's layout
+/// none up to `MAX_TARGET_REDRAWS` has. Draws after the first stand in the scene's layout
 /// nudged by `collect.layout_jitter_*`, the same for every redraw of the draw.
 fn free_scene(
     (config, index): (usize, usize),
@@ -94,7 +94,7 @@ fn free_scene(
     c: &CollectConfig,
 ) -> Result<Option<(Trial, usize, Bottleneck)>, obstadiff_sim::SimError> {
     let arm = Sawyer::new();
-    let first = draw * (TRAIN_MAX_REDRAWS + 1);
+    let first = draw * (MAX_TARGET_REDRAWS + 1);
     let layout = {
         let own = training_trial(config, index, greenhouse_seed)?.spec;
         if draw == 0 {
@@ -104,7 +104,7 @@ fn free_scene(
             nudged_layout(own.layout, seed, c.layout_jitter_m, c.layout_jitter_rad)
         }
     };
-    for redraw in from..=TRAIN_MAX_REDRAWS {
+    for redraw in from..=MAX_TARGET_REDRAWS {
         let mut t = redrawn_training_trial(config, index, first + redraw, greenhouse_seed)?;
         t.spec.layout = layout;
         if let Some(b) = bottleneck(&World::new(t.scene()), &arm) {
@@ -208,7 +208,7 @@ struct Plan {
 /// Every alignment and interaction job of the collection, in dataset order. A training
 /// scene without a bottleneck pose (see `obstadiff_sim::expert::bottleneck`) has its target
 /// pose redrawn (`obstadiff_sim::redrawn_training_trial`, as the teacher picks reachable
-/// poses) until one has a bottleneck, at most `TRAIN_MAX_REDRAWS` times; a scene still
+/// poses) until one has a bottleneck, at most `MAX_TARGET_REDRAWS` times; a scene still
 /// without one is left out. The replay entries are spread over the scenes that have one.
 /// The bottleneck is a function of the scene, so the plan (and a resumed collection's
 /// check against it) is the same on every run.
@@ -341,7 +341,7 @@ pub struct CollectSummary {
     pub new_episodes: u64,
     pub new_replay: u64,
     /// Training scenes left out for want of a bottleneck pose after
-    /// `TRAIN_MAX_REDRAWS` redraws of their target pose.
+    /// `MAX_TARGET_REDRAWS` redraws of their target pose.
     pub skipped_scenes: u64,
     /// Episodes of the dataset (resumed ones too, from the manifest's `target_redraws`)
     /// whose training scene had its target pose redrawn, and the redraws in all.
@@ -401,7 +401,7 @@ pub fn collect(
     if !skipped.is_empty() {
         let ids: Vec<String> = skipped.iter().map(|t| t.id.to_string()).collect();
         bar.println(format!(
-            "{} training scenes have no bottleneck pose after {TRAIN_MAX_REDRAWS} redraws of \
+            "{} training scenes have no bottleneck pose after {MAX_TARGET_REDRAWS} redraws of \
              their target pose and are left out: {}",
             skipped.len(),
             ids.join(", ")

@@ -18,9 +18,9 @@ use obstadiff_core::metrics::{Summary, TrialOutcome, summarize};
 use obstadiff_core::policy::Policy;
 use obstadiff_core::{Pose, ReplayLibrary};
 use obstadiff_sim::detector::SimDetector;
-use obstadiff_sim::expert::bottleneck;
+use obstadiff_sim::expert::Bottleneck;
 use obstadiff_sim::scene::Variety;
-use obstadiff_sim::{GreenhouseEnv, Sawyer, Trial, World};
+use obstadiff_sim::{BenchmarkTrial, GreenhouseEnv, World, benchmark_trial};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -90,7 +90,7 @@ pub fn runtime_params(cfg: &Config) -> RuntimeParams {
 pub fn evaluate<P, F>(job: &EvalJob<'_>, make_policy: F) -> Result<(Summary, Vec<TrialOutcome>)>
 where
     P: Policy,
-    F: Fn(&Trial) -> Result<TrialController<P>> + Sync,
+    F: Fn(&BenchmarkTrial) -> Result<TrialController<P>> + Sync,
 {
     let cfg = job.config;
     let logs = job.out.join("logs");
@@ -180,14 +180,15 @@ fn run_trial<P, F>(
 ) -> Result<(TrialOutcome, EpisodeLog, World)>
 where
     P: Policy,
-    F: Fn(&Trial) -> Result<TrialController<P>>,
+    F: Fn(&BenchmarkTrial) -> Result<TrialController<P>>,
 {
-    let trial = obstadiff_sim::trial(id, cfg.sim.greenhouse_seed)?;
+    let bench = benchmark_trial(id, cfg.sim.greenhouse_seed)?;
+    let trial = bench.trial;
     let mut env = GreenhouseEnv::new(cfg.sim.clone())?;
     let novel = trial.spec.target.variety != Variety::Purple;
     let seed = cfg.eval.seed ^ (id.index as u64) ^ ((id.setting as u64) << 32);
     let mut detector = SimDetector::new(cfg.detector.clone(), novel, seed)?;
-    let log = match make_policy(&trial)? {
+    let log = match make_policy(&bench)? {
         TrialController::Run(mut policy) => {
             runtime.run_episode(&mut env, &trial, &mut detector, &mut policy)?
         }
@@ -208,12 +209,15 @@ where
         .cloned()
         .context("the simulator lost its episode")?;
     let mut outcome = log.outcome(id.setting.name(), id.index);
+    outcome.target_redraws = bench.redraws;
     let switch_pose = log
         .switch_step
         .and_then(|k| log.steps.get(k))
         .map(|s| s.ee_pose);
     // Against the scene as built, where the demonstrator and the expert search it.
-    let offset = switch_pose.and_then(|at| bottleneck_offset(&World::new(trial.scene()), &at));
+    let offset = switch_pose
+        .zip(bench.bottleneck.as_ref())
+        .map(|(at, b)| bottleneck_offset(b, &at));
     if let Some((mm, deg)) = offset {
         outcome.bottleneck_offset_mm = Some(mm);
         outcome.bottleneck_angle_deg = Some(deg);
@@ -221,14 +225,13 @@ where
     Ok((outcome, log, world))
 }
 
-/// How far `at` is from the bottleneck pose of the scene in `world` (the pose its
-/// demonstrations end at): millimetres, degrees; `None` if the scene has none.
-fn bottleneck_offset(world: &World, at: &Pose) -> Option<(f64, f64)> {
-    let b = bottleneck(world, &Sawyer::new())?;
-    Some((
+/// How far `at` is from the bottleneck pose `b` (the pose the scene's demonstrations end
+/// at): millimetres, degrees.
+fn bottleneck_offset(b: &Bottleneck, at: &Pose) -> (f64, f64) {
+    (
         1000.0 * at.distance(&b.pose),
         at.angle_to(&b.pose).to_degrees(),
-    ))
+    )
 }
 
 /// Top and side views of the executed end-effector path, steps with an obstacle contact
@@ -313,15 +316,16 @@ mod tests {
 
     #[test]
     fn switch_pose_is_measured_against_the_scene_bottleneck() {
-        let t = obstadiff_sim::trial("tpg:0".parse().unwrap(), 2025).unwrap();
-        let world = World::new(t.scene());
-        let b = bottleneck(&world, &Sawyer::new()).unwrap();
-        let (mm, deg) = bottleneck_offset(&world, &b.pose).unwrap();
+        let b = benchmark_trial("tpg:0".parse().unwrap(), 2025)
+            .unwrap()
+            .bottleneck
+            .unwrap();
+        let (mm, deg) = bottleneck_offset(&b, &b.pose);
         assert!(mm < 1e-9 && deg < 1e-6, "{mm} mm, {deg}°");
         let mut off = b.pose;
         off.position.x += 0.03;
         off.rotation = nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1) * off.rotation;
-        let (mm, deg) = bottleneck_offset(&world, &off).unwrap();
+        let (mm, deg) = bottleneck_offset(&b, &off);
         assert!((mm - 30.0).abs() < 1e-9, "{mm} mm");
         assert!((deg - 0.1_f64.to_degrees()).abs() < 1e-6, "{deg}°");
     }
@@ -392,7 +396,7 @@ mod tests {
             ..job
         };
         let (_, outcomes) = evaluate(&job, |t| {
-            Ok(if t.id.index == 2 {
+            Ok(if t.trial.id.index == 2 {
                 TrialController::CannotStart("no_plan")
             } else {
                 TrialController::Run(Hold)

@@ -11,7 +11,7 @@ use obstadiff_core::metrics::{GroupSummary, Summary, TrialOutcome};
 use crate::cmd::tob::write_text;
 
 /// Column names of `trials.csv`.
-pub const TRIALS_HEADER: &str = "setting,trial,success,collision,violation,completion_time_s,smoothness_1e4,switch_step,replay_entry,min_clearance_m,mean_inference_ms,bottleneck_offset_mm,bottleneck_angle_deg";
+pub const TRIALS_HEADER: &str = "setting,trial,success,collision,violation,completion_time_s,smoothness_1e4,switch_step,replay_entry,min_clearance_m,mean_inference_ms,bottleneck_offset_mm,bottleneck_angle_deg,target_redraws";
 
 fn opt<T: ToString>(v: &Option<T>) -> String {
     v.as_ref().map(ToString::to_string).unwrap_or_default()
@@ -27,7 +27,7 @@ pub fn trials_csv(trials: &[TrialOutcome]) -> String {
     for t in trials {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             t.setting,
             t.trial,
             t.success,
@@ -41,6 +41,7 @@ pub fn trials_csv(trials: &[TrialOutcome]) -> String {
             opt_f(t.mean_inference_ms, 2),
             opt_f(t.bottleneck_offset_mm, 1),
             opt_f(t.bottleneck_angle_deg, 2),
+            t.target_redraws,
         );
     }
     s
@@ -197,6 +198,7 @@ mod tests {
             mean_inference_ms: Some(80.0),
             bottleneck_offset_mm: success.then_some(41.25),
             bottleneck_angle_deg: success.then_some(12.5),
+            target_redraws: usize::from(!success),
         }
     }
 
@@ -219,13 +221,13 @@ mod tests {
         assert_eq!(lines[0], TRIALS_HEADER);
         assert_eq!(
             lines[1],
-            "tpg,0,true,false,,12.50,1.0000,40,3,0.0100,80.00,41.2,12.50"
+            "tpg,0,true,false,,12.50,1.0000,40,3,0.0100,80.00,41.2,12.50,0"
         );
         assert_eq!(
             lines[2],
-            "tag,1,false,true,timeout,,1.0000,,,0.0100,80.00,,"
+            "tag,1,false,true,timeout,,1.0000,,,0.0100,80.00,,,1"
         );
-        assert!(lines.iter().all(|l| l.split(',').count() == 13));
+        assert!(lines.iter().all(|l| l.split(',').count() == 14));
     }
 
     #[test]

@@ -33,13 +33,12 @@
 //! 5. the view rendered at [`VISIBILITY_CHECK_SIZE`] gives the fruit a valid target state
 //!    (no stereo shadow of a near leaf over it).
 //!
-//! On the training scenes and trial sets of greenhouse seed 2025 this finds a bottleneck
-//! in 65/90 training scenes (1, 12 and 12 missing in configurations 1–3), 14/20 TPG,
-//! 14/21 OLG and 17/20 TAG trials. The rest have no free candidate: every line of sight
-//! that clears the foliage leads the approach through stems or leaves (see the crate
-//! README). `obstadiff collect` redraws those training scenes' target poses
-//! ([`crate::trials::redrawn_training_trial`]); the reference controllers fail those trials
-//! as `no_bottleneck`.
+//! On the training scenes and trial sets of greenhouse seed 2025 as drawn this finds a
+//! bottleneck in 65/90 training scenes (1, 12 and 12 missing in configurations 1–3), 14/20
+//! TPG, 14/21 OLG and 17/20 TAG trials. The rest have no free candidate: every line of
+//! sight that clears the foliage leads the approach through stems or leaves (see the crate
+//! README). Their target poses are redrawn ([`crate::trials::redrawn_trial`]): by
+//! `obstadiff collect` for the training scenes, by [`crate::benchmark`] for the trials.
 
 use nalgebra::{Matrix3, UnitQuaternion};
 use obstadiff_core::{Pose, TargetStateParams, target_state};

@@ -7,8 +7,7 @@ use obstadiff_core::dataset::Dataset;
 use obstadiff_core::env::{Setting, TrialId};
 use obstadiff_core::metrics::Summary;
 use obstadiff_sim::arm::home_pose;
-use obstadiff_sim::expert::{DemoParams, ExpertError, bottleneck, expert_commands};
-use obstadiff_sim::{Sawyer, World};
+use obstadiff_sim::expert::{DemoParams, ExpertError, expert_commands};
 
 use crate::config::Config;
 use crate::controllers::{Expert, Straight};
@@ -121,18 +120,16 @@ pub fn eval_run(
                 toml::to_string(&cfg).context("serialising the config")?
             );
             let horizon = cfg.policy.horizon;
-            evaluate(&job(fp), |trial| {
+            evaluate(&job(fp), |bench| {
                 // Without a bottleneck pose there is nowhere to go.
-                Ok(
-                    match bottleneck(&World::new(trial.scene()), &Sawyer::new()) {
-                        Some(b) => TrialController::Run(Straight {
-                            goal: b.pose,
-                            step_m: STRAIGHT_STEP_M,
-                            horizon,
-                        }),
-                        None => TrialController::CannotStart(NO_BOTTLENECK),
-                    },
-                )
+                Ok(match bench.bottleneck {
+                    Some(b) => TrialController::Run(Straight {
+                        goal: b.pose,
+                        step_m: STRAIGHT_STEP_M,
+                        horizon,
+                    }),
+                    None => TrialController::CannotStart(NO_BOTTLENECK),
+                })
             })?
             .0
         }
@@ -147,8 +144,8 @@ pub fn eval_run(
                 planner: crate::collect::planner_params(&cfg.collect),
                 ..DemoParams::default()
             };
-            evaluate(&job(fp), |trial| {
-                let Some(b) = bottleneck(&World::new(trial.scene()), &Sawyer::new()) else {
+            evaluate(&job(fp), |bench| {
+                let (trial, Some(b)) = (&bench.trial, bench.bottleneck) else {
                     return Ok(TrialController::CannotStart(NO_BOTTLENECK));
                 };
                 let seed =

@@ -1,4 +1,6 @@
-//! `obstadiff sim`: list the trial scenes of a setting, render a trial from the home pose.
+//! `obstadiff sim`: list the trial scenes of a setting, render a trial from the home pose;
+//! both as evaluated (`obstadiff_sim::benchmark`: a target pose without a bottleneck pose
+//! redrawn).
 
 use std::path::{Path, PathBuf};
 
@@ -11,7 +13,8 @@ use obstadiff_core::{TobParams, build_tob};
 use obstadiff_sim::camera::{DepthSensor, Intrinsics};
 use obstadiff_sim::detector::{DetectorConfig, SimDetector};
 use obstadiff_sim::scene::{ObjectKind, Scene, TARGET_REGION};
-use obstadiff_sim::{Sawyer, SimConfig, World, render, trial, trials};
+use obstadiff_sim::trials::setting_len;
+use obstadiff_sim::{Sawyer, SimConfig, World, benchmark_trial, render};
 
 use crate::cmd::tob::save_png;
 use crate::viz;
@@ -55,8 +58,20 @@ pub enum SimCommand {
 pub fn run(args: &SimArgs) -> Result<()> {
     match &args.command {
         SimCommand::Scenes { setting, seed } => {
-            for t in trials(*setting, *seed) {
-                println!("{}  {}", t.id, t.description());
+            for index in 0..setting_len(*setting) {
+                let b = benchmark_trial(
+                    TrialId {
+                        setting: *setting,
+                        index,
+                    },
+                    *seed,
+                )?;
+                let note = match (b.redraws, b.bottleneck) {
+                    (_, None) => " | no bottleneck pose".to_string(),
+                    (0, _) => String::new(),
+                    (n, _) => format!(" | target redrawn {n}×"),
+                };
+                println!("{}  {}{note}", b.trial.id, b.trial.description());
             }
             Ok(())
         }
@@ -75,7 +90,7 @@ fn render_trial(id: TrialId, out: &Path, width: u32, height: u32, seed: u64) -> 
         (8..=4096).contains(&width) && (8..=4096).contains(&height),
         "--width/--height must lie in 8..=4096, got {width}×{height}"
     );
-    let t = trial(id, seed)?;
+    let t = benchmark_trial(id, seed)?.trial;
     let scene = t.scene();
     let cfg = SimConfig::default();
     let arm = Sawyer::new();

@@ -1,0 +1,86 @@
+//! The trials as they are evaluated: each scene of [`crate::trials`] with a reachable
+//! target pose.
+//!
+//! Whoever sets up a trial of the paper's benchmark places the target where the robot can
+//! reach it, as the teacher does for the demonstrations. A trial whose drawn pose leaves
+//! the expert no bottleneck pose (no free approach: every line of sight that clears the
+//! foliage leads through stems or leaves) therefore has its target pose redrawn
+//! ([`redrawn_trial`]: same id, layout, fruit orientation and variety, a new position)
+//! until one has, at most [`MAX_TARGET_REDRAWS`] times, the rule the collection applies
+//! to the training scenes. Without it 16 of the 61 trials of greenhouse seed 2025 had no
+//! bottleneck: the expert could not start there and any policy had to touch a plant, so
+//! they capped the expert's success rate at 45/61 and put a floor under every method's
+//! collision rate.
+
+use obstadiff_core::env::TrialId;
+
+use crate::expert::{Bottleneck, bottleneck};
+use crate::trials::{MAX_TARGET_REDRAWS, Trial, redrawn_trial, trial};
+use crate::{Sawyer, SimError, World};
+
+/// One trial as evaluated.
+#[derive(Clone, Debug)]
+pub struct BenchmarkTrial {
+    pub trial: Trial,
+    /// How often its target pose was redrawn (0: as drawn).
+    pub redraws: usize,
+    /// The scene's bottleneck pose; `None` only when no redraw found one (the trial is
+    /// then kept as drawn).
+    pub bottleneck: Option<Bottleneck>,
+}
+
+/// The trial `id` as evaluated (see the module docs).
+pub fn benchmark_trial(id: TrialId, greenhouse_seed: u64) -> Result<BenchmarkTrial, SimError> {
+    let drawn = trial(id, greenhouse_seed)?;
+    let arm = Sawyer::new();
+    for redraws in 0..=MAX_TARGET_REDRAWS {
+        let t = redrawn_trial(drawn, redraws);
+        if let Some(b) = bottleneck(&World::new(t.scene()), &arm) {
+            return Ok(BenchmarkTrial {
+                trial: t,
+                redraws,
+                bottleneck: Some(b),
+            });
+        }
+    }
+    Ok(BenchmarkTrial {
+        trial: drawn,
+        redraws: 0,
+        bottleneck: None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::SimConfig;
+    use crate::scene::Variety;
+
+    #[test]
+    fn a_trial_without_a_bottleneck_gets_a_reachable_target_pose_in_its_layout() {
+        let seed = SimConfig::default().greenhouse_seed;
+        // tpg:0 has a bottleneck as drawn, tag:1 none (crate README).
+        let kept = benchmark_trial("tpg:0".parse().unwrap(), seed).unwrap();
+        assert_eq!(kept.redraws, 0);
+        assert_eq!(kept.trial, trial("tpg:0".parse().unwrap(), seed).unwrap());
+        assert!(kept.bottleneck.is_some());
+
+        let id = "tag:1".parse().unwrap();
+        let drawn = trial(id, seed).unwrap();
+        assert!(bottleneck(&World::new(drawn.scene()), &Sawyer::new()).is_none());
+        let b = benchmark_trial(id, seed).unwrap();
+        assert!(b.redraws >= 1, "{}", b.redraws);
+        assert_eq!(b.trial, redrawn_trial(drawn, b.redraws));
+        assert_eq!(b.trial.id, id);
+        assert_eq!(b.trial.spec.layout, drawn.spec.layout);
+        assert_eq!(b.trial.spec.target.variety, Variety::GreenBell);
+        assert_eq!(
+            b.trial.spec.target.orientation,
+            drawn.spec.target.orientation
+        );
+        assert_ne!(b.trial.spec.target.position, drawn.spec.target.position);
+        let found = b.bottleneck.expect("a redraw with a bottleneck");
+        let again = bottleneck(&World::new(b.trial.scene()), &Sawyer::new()).unwrap();
+        assert_eq!(found.pose, again.pose);
+    }
+}
