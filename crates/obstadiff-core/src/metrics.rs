@@ -52,10 +52,10 @@ pub struct TrialOutcome {
     pub bottleneck_offset_mm: Option<f64>,
     #[serde(default)]
     pub bottleneck_angle_deg: Option<f64>,
-    /// How often the trial's target pose was redrawn to be reachable (simulation: the
-    /// evaluated trial set, `obstadiff_sim::benchmark`); 0 = as drawn.
+    /// How often the trial's scene was redrawn to be reachable (simulation: the trials as
+    /// evaluated, `obstadiff_sim::benchmark`); 0 = as drawn.
     #[serde(default)]
-    pub target_redraws: usize,
+    pub redraws: usize,
 }
 
 /// `S(x)` of one sequence; `None` with fewer than 3 samples.
@@ -185,7 +185,7 @@ mod tests {
             mean_inference_ms: None,
             bottleneck_offset_mm: None,
             bottleneck_angle_deg: None,
-            target_redraws: 0,
+            redraws: 0,
         }
     }
 

@@ -1,13 +1,14 @@
 //! The trials as they are evaluated: each scene of [`crate::trials`] with a reachable
 //! target pose.
 //!
-//! Whoever sets up a trial of the paper's benchmark places the target where the robot can
-//! reach it, as the teacher does for the demonstrations. A trial whose drawn pose leaves
-//! the expert no bottleneck pose (no free approach: every line of sight that clears the
-//! foliage leads through stems or leaves) therefore has its target pose redrawn
-//! ([`redrawn_trial`]: same id, layout, fruit orientation and variety, a new position)
-//! until one has, at most [`MAX_TARGET_REDRAWS`] times, the rule the collection applies
-//! to the training scenes. Without it 16 of the 61 trials of greenhouse seed 2025 had no
+//! Whoever sets up a trial of the paper's benchmark makes the target reachable, as the
+//! teacher does for the demonstrations. A trial whose drawn scene leaves the expert no
+//! bottleneck pose (no free approach: every line of sight that clears the foliage leads
+//! through stems or leaves) is therefore redrawn ([`redrawn_trial`]: a new fruit position
+//! in the same layout; for OLG, whose target stays fixed, the same plants at a new row
+//! position) until it has one, at most [`MAX_TARGET_REDRAWS`] times, the rule the
+//! collection applies to the training scenes. Without it 16 of the 61 trials of greenhouse
+//! seed 2025 had no
 //! bottleneck: the expert could not start there and any policy had to touch a plant, so
 //! they capped the expert's success rate at 45/61 and put a floor under every method's
 //! collision rate.
@@ -22,7 +23,7 @@ use crate::{Sawyer, SimError, World};
 #[derive(Clone, Debug)]
 pub struct BenchmarkTrial {
     pub trial: Trial,
-    /// How often its target pose was redrawn (0: as drawn).
+    /// How often it was redrawn (0: as drawn).
     pub redraws: usize,
     /// The scene's bottleneck pose; `None` only when no redraw found one (the trial is
     /// then kept as drawn).

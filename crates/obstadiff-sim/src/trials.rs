@@ -11,12 +11,13 @@
 //! indices 1..=90, TPG 101..=110, TAG 201..=220, so no evaluation pose is a training pose.
 //!
 //! The human teacher picks 30 *reachable* target poses per configuration, and whoever sets
-//! up an evaluation trial picks a reachable one too. Where a scene's pose leaves the expert
-//! no bottleneck pose, it is redrawn ([`redrawn_trial`]): same id, obstacle layout, fruit
-//! orientation and variety, a new fruit position uniform over the target region drawn
-//! from the scene seed with the redraw counter folded in (so also new target-plant leaves
-//! and light), at most [`MAX_TARGET_REDRAWS`] times — by the collection for the training
-//! scenes, by [`crate::benchmark`] for the trials as evaluated.
+//! up an evaluation trial makes it reachable too. Where a scene leaves the expert no
+//! bottleneck pose, it is redrawn ([`redrawn_trial`]) from the scene seed with the redraw
+//! counter folded in, at most [`MAX_TARGET_REDRAWS`] times — by the collection for the
+//! training scenes, by [`crate::benchmark`] for the trials as evaluated: a new fruit
+//! position uniform over the target region (and new target-plant leaves and light), the
+//! layout, orientation and variety kept; for OLG, which keeps the target fixed, the same
+//! plants in the same order at a new row position and turn instead.
 
 use obstadiff_core::env::{Setting, TrialId};
 use rand::{RngExt, SeedableRng};
@@ -41,6 +42,9 @@ const TRAIN_SHIFTS: [[f64; 2]; 3] = [[0.0, 0.0], [0.02, -0.03], [-0.02, 0.03]];
 const TRAIN_YAWS: [[f64; 3]; 3] = [[0.0, 1.0, 2.0], [2.5, 0.4, 4.0], [1.3, 3.3, 5.2]];
 
 const OLG_ORDERS: [[Species; 3]; 3] = [[B, S, T], [S, T, B], [T, B, S]];
+/// Largest row shift of the OLG positions below, metres per axis: the bounds of a redrawn
+/// OLG position.
+const OLG_SHIFT_MAX: [f64; 2] = [0.03, 0.05];
 const OLG_SHIFTS: [[f64; 2]; 7] = [
     [0.0, 0.05],
     [0.0, -0.05],
@@ -154,16 +158,26 @@ pub fn nudged_layout(
     }
 }
 
-/// `t` with its target pose redrawn `redraw` times: `redraw = 0` is `t` itself; otherwise
-/// the same id, obstacle layout, fruit orientation and variety, with the scene seed
-/// `splitmix64(scene_seed ^ redraw · φ)` (target-plant leaves and light) and a fruit
-/// position drawn uniformly over [`TARGET_REGION`] from it.
+/// `t` redrawn `redraw` times, from `seed = splitmix64(scene_seed ^ redraw · φ)`; `redraw
+/// = 0` is `t` itself. The same id, fruit orientation and variety; otherwise
+/// - OLG (the target stays where it is): the same scene seed and species order, a row
+///   shift uniform within the OLG positions' bounds and each plant turned uniformly;
+/// - every other setting: the same obstacle layout, the scene seed `seed` (target-plant
+///   leaves and light) and a fruit position drawn uniformly over [`TARGET_REGION`].
 pub fn redrawn_trial(mut t: Trial, redraw: usize) -> Trial {
-    if redraw > 0 {
-        let seed = crate::noise::splitmix64(
-            t.spec.scene_seed ^ (redraw as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
-        );
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    if redraw == 0 {
+        return t;
+    }
+    let seed = crate::noise::splitmix64(
+        t.spec.scene_seed ^ (redraw as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    if t.id.setting == Setting::Olg {
+        let layout = &mut t.spec.layout;
+        layout.shift =
+            std::array::from_fn(|k| rng.random_range(-OLG_SHIFT_MAX[k]..=OLG_SHIFT_MAX[k]));
+        layout.yaw = std::array::from_fn(|_| rng.random_range(0.0..std::f64::consts::TAU));
+    } else {
         let (lo, hi) = TARGET_REGION;
         t.spec.scene_seed = seed;
         t.spec.target.position = std::array::from_fn(|k| rng.random_range(lo[k]..hi[k]));
@@ -363,6 +377,36 @@ mod tests {
             positions.push(p);
         }
         assert!(redrawn_training_trial(3, 0, 1, SEED).is_err());
+    }
+
+    #[test]
+    fn a_redrawn_olg_trial_keeps_its_target_and_species_order() {
+        let own = trial("olg:9".parse().unwrap(), SEED).unwrap();
+        let mut layouts = vec![own.spec.layout];
+        for r in 1..=MAX_TARGET_REDRAWS {
+            let t = redrawn_trial(own, r);
+            assert_eq!(t, redrawn_trial(own, r));
+            assert_eq!((t.id, t.spec.target), (own.id, own.spec.target));
+            assert_eq!(t.spec.scene_seed, own.spec.scene_seed);
+            let l = t.spec.layout;
+            assert_eq!(l.order, own.spec.layout.order);
+            assert!(
+                (0..2).all(|k| l.shift[k].abs() <= OLG_SHIFT_MAX[k]),
+                "{l:?}"
+            );
+            assert!(
+                l.yaw
+                    .iter()
+                    .all(|y| (0.0..std::f64::consts::TAU).contains(y))
+            );
+            assert!(!layouts.contains(&l), "redraw {r} repeats a layout");
+            layouts.push(l);
+        }
+        assert!(
+            OLG_SHIFTS
+                .iter()
+                .all(|s| (0..2).all(|k| s[k].abs() <= OLG_SHIFT_MAX[k]))
+        );
     }
 
     #[test]

@@ -209,7 +209,7 @@ mod tests {
             mean_inference_ms: None,
             bottleneck_offset_mm: None,
             bottleneck_angle_deg: None,
-            target_redraws: 0,
+            redraws: 0,
         };
         let s = vec![
             summarize("obstadiff", &[t("tpg", true), t("olg", false)]),

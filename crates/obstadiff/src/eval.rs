@@ -20,7 +20,7 @@ use obstadiff_core::{Pose, ReplayLibrary};
 use obstadiff_sim::detector::SimDetector;
 use obstadiff_sim::expert::Bottleneck;
 use obstadiff_sim::scene::Variety;
-use obstadiff_sim::{BenchmarkTrial, GreenhouseEnv, World, benchmark_trial};
+use obstadiff_sim::{BenchmarkTrial, GreenhouseEnv, Trial, World, benchmark_trial};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -55,6 +55,9 @@ pub enum TrialController<P> {
 #[derive(Serialize, Deserialize)]
 struct SavedTrial {
     fingerprint: String,
+    /// The scene it ran in: a saved trial is reused only for the same scene.
+    #[serde(default)]
+    trial: Option<Trial>,
     outcome: TrialOutcome,
     #[serde(skip_deserializing)]
     log: Option<EpisodeLog>,
@@ -110,19 +113,22 @@ where
             let name = file_stem(id);
             let log_path = logs.join(format!("{name}.json"));
             let picture_path = paths.join(format!("{name}.png"));
+            let bench = benchmark_trial(id, cfg.sim.greenhouse_seed)
+                .with_context(|| format!("trial {id}"))?;
             if let (Some(outcome), Ok(img)) = (
-                saved(&log_path, &job.fingerprint),
+                saved(&log_path, &job.fingerprint, &bench.trial),
                 image::open(&picture_path),
             ) {
                 bar.inc(1);
                 return Ok((outcome, img.to_rgb8()));
             }
-            let (outcome, log, world) = run_trial(cfg, &runtime, id, &make_policy)
+            let (outcome, log, world) = run_trial(cfg, &runtime, &bench, &make_policy)
                 .with_context(|| format!("trial {id}"))?;
             let picture = path_picture(&world, cfg, &log);
             save_png(&picture, &picture_path)?;
             let saved = SavedTrial {
                 fingerprint: job.fingerprint.clone(),
+                trial: Some(bench.trial),
                 outcome: outcome.clone(),
                 log: Some(log),
             };
@@ -166,29 +172,29 @@ fn file_stem(id: TrialId) -> String {
     format!("{}_{:02}", id.setting, id.index)
 }
 
-fn saved(path: &Path, fingerprint: &str) -> Option<TrialOutcome> {
+fn saved(path: &Path, fingerprint: &str, trial: &Trial) -> Option<TrialOutcome> {
     let text = std::fs::read_to_string(path).ok()?;
     let s: SavedTrial = serde_json::from_str(&text).ok()?;
-    (s.fingerprint == fingerprint).then_some(s.outcome)
+    (s.fingerprint == fingerprint && s.trial.as_ref() == Some(trial)).then_some(s.outcome)
 }
 
 fn run_trial<P, F>(
     cfg: &Config,
     runtime: &Runtime<'_>,
-    id: TrialId,
+    bench: &BenchmarkTrial,
     make_policy: &F,
 ) -> Result<(TrialOutcome, EpisodeLog, World)>
 where
     P: Policy,
     F: Fn(&BenchmarkTrial) -> Result<TrialController<P>>,
 {
-    let bench = benchmark_trial(id, cfg.sim.greenhouse_seed)?;
     let trial = bench.trial;
+    let id = trial.id;
     let mut env = GreenhouseEnv::new(cfg.sim.clone())?;
     let novel = trial.spec.target.variety != Variety::Purple;
     let seed = cfg.eval.seed ^ (id.index as u64) ^ ((id.setting as u64) << 32);
     let mut detector = SimDetector::new(cfg.detector.clone(), novel, seed)?;
-    let log = match make_policy(&bench)? {
+    let log = match make_policy(bench)? {
         TrialController::Run(mut policy) => {
             runtime.run_episode(&mut env, &trial, &mut detector, &mut policy)?
         }
@@ -209,7 +215,7 @@ where
         .cloned()
         .context("the simulator lost its episode")?;
     let mut outcome = log.outcome(id.setting.name(), id.index);
-    outcome.target_redraws = bench.redraws;
+    outcome.redraws = bench.redraws;
     let switch_pose = log
         .switch_step
         .and_then(|k| log.steps.get(k))
@@ -379,6 +385,14 @@ mod tests {
         })
         .unwrap();
         assert_eq!(again, summary);
+        // … but not for another scene under the same name.
+        let log = out.join("logs/tpg_00.json");
+        let tpg0 = benchmark_trial(job.trials[0], cfg.sim.greenhouse_seed)
+            .unwrap()
+            .trial;
+        assert!(saved(&log, "hold-v1", &tpg0).is_some());
+        let moved = obstadiff_sim::trials::redrawn_trial(tpg0, 1);
+        assert!(saved(&log, "hold-v1", &moved).is_none());
         // Another fingerprint runs them again.
         let job = EvalJob {
             fingerprint: "hold-v2".into(),

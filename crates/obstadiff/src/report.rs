@@ -11,7 +11,7 @@ use obstadiff_core::metrics::{GroupSummary, Summary, TrialOutcome};
 use crate::cmd::tob::write_text;
 
 /// Column names of `trials.csv`.
-pub const TRIALS_HEADER: &str = "setting,trial,success,collision,violation,completion_time_s,smoothness_1e4,switch_step,replay_entry,min_clearance_m,mean_inference_ms,bottleneck_offset_mm,bottleneck_angle_deg,target_redraws";
+pub const TRIALS_HEADER: &str = "setting,trial,success,collision,violation,completion_time_s,smoothness_1e4,switch_step,replay_entry,min_clearance_m,mean_inference_ms,bottleneck_offset_mm,bottleneck_angle_deg,redraws";
 
 fn opt<T: ToString>(v: &Option<T>) -> String {
     v.as_ref().map(ToString::to_string).unwrap_or_default()
@@ -41,7 +41,7 @@ pub fn trials_csv(trials: &[TrialOutcome]) -> String {
             opt_f(t.mean_inference_ms, 2),
             opt_f(t.bottleneck_offset_mm, 1),
             opt_f(t.bottleneck_angle_deg, 2),
-            t.target_redraws,
+            t.redraws,
         );
     }
     s
@@ -198,7 +198,7 @@ mod tests {
             mean_inference_ms: Some(80.0),
             bottleneck_offset_mm: success.then_some(41.25),
             bottleneck_angle_deg: success.then_some(12.5),
-            target_redraws: usize::from(!success),
+            redraws: usize::from(!success),
         }
     }
 

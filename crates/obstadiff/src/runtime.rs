@@ -146,7 +146,7 @@ impl EpisodeLog {
                 .then(|| inference.iter().sum::<f64>() / inference.len() as f64),
             bottleneck_offset_mm: None,
             bottleneck_angle_deg: None,
-            target_redraws: 0,
+            redraws: 0,
         }
     }
 }

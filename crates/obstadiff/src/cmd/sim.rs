@@ -69,7 +69,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 let note = match (b.redraws, b.bottleneck) {
                     (_, None) => " | no bottleneck pose".to_string(),
                     (0, _) => String::new(),
-                    (n, _) => format!(" | target redrawn {n}×"),
+                    (n, _) => format!(" | redrawn {n}×"),
                 };
                 println!("{}  {}{note}", b.trial.id, b.trial.description());
             }
