@@ -8,10 +8,11 @@
 //! in the same layout; for OLG, whose target stays fixed, the same plants at a new row
 //! position) until it has one, at most [`MAX_TARGET_REDRAWS`] times, the rule the
 //! collection applies to the training scenes. Without it 16 of the 61 trials of greenhouse
-//! seed 2025 had no
-//! bottleneck: the expert could not start there and any policy had to touch a plant, so
-//! they capped the expert's success rate at 45/61 and put a floor under every method's
-//! collision rate.
+//! seed 2025 had no bottleneck: the expert could not start there and any policy had to
+//! touch a plant, so they capped the expert's success rate at 45/61 and put a floor under
+//! every method's collision rate. The training scenes (`eval --settings train`) follow the same rule, so
+//! they are the scenes of the collection's first draw wherever its demonstrator did not
+//! give up.
 
 use obstadiff_core::env::TrialId;
 
