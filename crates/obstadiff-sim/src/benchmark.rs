@@ -10,9 +10,9 @@
 //! collection applies to the training scenes. Without it 16 of the 61 trials of greenhouse
 //! seed 2025 had no bottleneck: the expert could not start there and any policy had to
 //! touch a plant, so they capped the expert's success rate at 45/61 and put a floor under
-//! every method's collision rate. The training scenes (`eval --settings train`) follow the same rule, so
-//! they are the scenes of the collection's first draw wherever its demonstrator did not
-//! give up.
+//! every method's collision rate. The training scenes (`eval --settings train`) follow the
+//! same rule, so they are the scenes of the collection's first draw wherever its
+//! demonstrator did not give up.
 
 use obstadiff_core::env::TrialId;
 
@@ -34,22 +34,32 @@ pub struct BenchmarkTrial {
 /// The trial `id` as evaluated (see the module docs).
 pub fn benchmark_trial(id: TrialId, greenhouse_seed: u64) -> Result<BenchmarkTrial, SimError> {
     let drawn = trial(id, greenhouse_seed)?;
-    let arm = Sawyer::new();
-    for redraws in 0..=MAX_TARGET_REDRAWS {
-        let t = redrawn_trial(drawn, redraws);
-        if let Some(b) = bottleneck(&World::new(t.scene()), &arm) {
-            return Ok(BenchmarkTrial {
-                trial: t,
-                redraws,
-                bottleneck: Some(b),
-            });
-        }
-    }
-    Ok(BenchmarkTrial {
-        trial: drawn,
-        redraws: 0,
-        bottleneck: None,
+    let candidates = (0..=MAX_TARGET_REDRAWS).map(|r| redrawn_trial(drawn, r));
+    Ok(match first_reachable(candidates) {
+        Some((redraws, trial, b)) => BenchmarkTrial {
+            trial,
+            redraws,
+            bottleneck: Some(b),
+        },
+        None => BenchmarkTrial {
+            trial: drawn,
+            redraws: 0,
+            bottleneck: None,
+        },
     })
+}
+
+/// The first of `candidates` whose scene has a bottleneck pose: its position in
+/// `candidates`, the trial and the bottleneck. The search of the collection's redraws and
+/// of the benchmark's.
+pub fn first_reachable(
+    candidates: impl IntoIterator<Item = Trial>,
+) -> Option<(usize, Trial, Bottleneck)> {
+    let arm = Sawyer::new();
+    candidates
+        .into_iter()
+        .enumerate()
+        .find_map(|(k, t)| bottleneck(&World::new(t.scene()), &arm).map(|b| (k, t, b)))
 }
 
 #[cfg(test)]

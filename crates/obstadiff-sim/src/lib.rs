@@ -40,11 +40,11 @@ pub mod trials;
 pub mod world;
 
 pub use arm::{Joints, Sawyer};
-pub use benchmark::{BenchmarkTrial, benchmark_trial};
+pub use benchmark::{BenchmarkTrial, benchmark_trial, first_reachable};
 pub use config::SimConfig;
 pub use env::GreenhouseEnv;
 pub use scene::{Scene, SceneSpec};
-pub use trials::{Trial, redrawn_training_trial, training_trial, trial, trials};
+pub use trials::{Trial, redrawn_trial, training_trial, trial, trials};
 pub use world::World;
 
 use obstadiff_core::env::TrialId;

@@ -185,20 +185,6 @@ pub fn redrawn_trial(mut t: Trial, redraw: usize) -> Trial {
     t
 }
 
-/// The training scene of [`training_trial`] with its target pose redrawn `redraw` times
-/// ([`redrawn_trial`]).
-pub fn redrawn_training_trial(
-    config: usize,
-    index: usize,
-    redraw: usize,
-    greenhouse_seed: u64,
-) -> Result<Trial, SimError> {
-    Ok(redrawn_trial(
-        training_trial(config, index, greenhouse_seed)?,
-        redraw,
-    ))
-}
-
 /// The trial named `id`.
 pub fn trial(id: TrialId, greenhouse_seed: u64) -> Result<Trial, SimError> {
     let n = setting_len(id.setting);
@@ -361,12 +347,12 @@ mod tests {
     #[test]
     fn a_redrawn_training_scene_keeps_its_obstacles_and_moves_its_target() {
         let own = training_trial(2, 7, SEED).unwrap();
-        assert_eq!(redrawn_training_trial(2, 7, 0, SEED).unwrap(), own);
+        assert_eq!(redrawn_trial(own, 0), own);
         let (lo, hi) = TARGET_REGION;
         let mut positions = vec![own.spec.target.position];
         for r in 1..=MAX_TARGET_REDRAWS {
-            let t = redrawn_training_trial(2, 7, r, SEED).unwrap();
-            assert_eq!(t, redrawn_training_trial(2, 7, r, SEED).unwrap());
+            let t = redrawn_trial(own, r);
+            assert_eq!(t, redrawn_trial(own, r));
             assert_eq!((t.id, t.spec.layout), (own.id, own.spec.layout));
             assert_eq!(t.spec.target.orientation, own.spec.target.orientation);
             assert_eq!(t.spec.target.variety, Variety::Purple);
@@ -376,7 +362,6 @@ mod tests {
             assert!(!positions.contains(&p), "redraw {r} repeats a position");
             positions.push(p);
         }
-        assert!(redrawn_training_trial(3, 0, 1, SEED).is_err());
     }
 
     #[test]

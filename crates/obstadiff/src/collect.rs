@@ -8,7 +8,7 @@
 //! committed counts: finished episodes are kept, the rest is recorded again.
 //!
 //! Training scenes: a target pose without a bottleneck pose, or one the demonstrator gives
-//! up on, is redrawn (`obstadiff_sim::redrawn_training_trial`), so the collection holds
+//! up on, is redrawn (`obstadiff_sim::redrawn_trial`), so the collection holds
 //! `n_configs × poses_per_config × draws_per_scene` demonstrations (90 on both presets);
 //! each manifest scene records its `target_draw` and `target_redraws`. Draw `k` of a scene
 //! takes its target poses from redraw `k · (MAX_TARGET_REDRAWS + 1)` on: draw 0 is the
@@ -29,10 +29,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use obstadiff_core::dataset::{DatasetHeader, DatasetWriter, Resolution};
 use obstadiff_sim::expert::{
     Bottleneck, CAMERA_STANDOFF_M, Demo, DemoParams, ExpertError, PlannerParams, alignment_demo,
-    bottleneck, interaction_demo, replay_scene_index,
+    interaction_demo, replay_scene_index,
 };
 use obstadiff_sim::trials::{MAX_TARGET_REDRAWS, Trial, nudged_layout};
-use obstadiff_sim::{Sawyer, SimConfig, World, redrawn_training_trial, training_trial};
+use obstadiff_sim::{SimConfig, first_reachable, redrawn_trial, training_trial};
 use rayon::prelude::*;
 use serde_json::json;
 
@@ -93,25 +93,25 @@ fn free_scene(
     greenhouse_seed: u64,
     c: &CollectConfig,
 ) -> Result<Option<(Trial, usize, Bottleneck)>, obstadiff_sim::SimError> {
-    let arm = Sawyer::new();
     let first = draw * (MAX_TARGET_REDRAWS + 1);
-    let layout = {
-        let own = training_trial(config, index, greenhouse_seed)?.spec;
-        if draw == 0 {
-            own.layout
-        } else {
-            let seed = splitmix(own.scene_seed ^ splitmix(draw as u64));
-            nudged_layout(own.layout, seed, c.layout_jitter_m, c.layout_jitter_rad)
-        }
+    let own = training_trial(config, index, greenhouse_seed)?;
+    let layout = if draw == 0 {
+        own.spec.layout
+    } else {
+        let seed = splitmix(own.spec.scene_seed ^ splitmix(draw as u64));
+        nudged_layout(
+            own.spec.layout,
+            seed,
+            c.layout_jitter_m,
+            c.layout_jitter_rad,
+        )
     };
-    for redraw in from..=MAX_TARGET_REDRAWS {
-        let mut t = redrawn_training_trial(config, index, first + redraw, greenhouse_seed)?;
+    let candidates = (from..=MAX_TARGET_REDRAWS).map(|redraw| {
+        let mut t = redrawn_trial(own, first + redraw);
         t.spec.layout = layout;
-        if let Some(b) = bottleneck(&World::new(t.scene()), &arm) {
-            return Ok(Some((t, redraw, b)));
-        }
-    }
-    Ok(None)
+        t
+    });
+    Ok(first_reachable(candidates).map(|(k, t, b)| (t, from + k, b)))
 }
 
 impl Job {
@@ -207,7 +207,7 @@ struct Plan {
 
 /// Every alignment and interaction job of the collection, in dataset order. A training
 /// scene without a bottleneck pose (see `obstadiff_sim::expert::bottleneck`) has its target
-/// pose redrawn (`obstadiff_sim::redrawn_training_trial`, as the teacher picks reachable
+/// pose redrawn (`obstadiff_sim::redrawn_trial`, as the teacher picks reachable
 /// poses) until one has a bottleneck, at most `MAX_TARGET_REDRAWS` times; a scene still
 /// without one is left out. The replay entries are spread over the scenes that have one.
 /// The bottleneck is a function of the scene, so the plan (and a resumed collection's
