@@ -7,10 +7,10 @@
 //! through stems or leaves) is therefore redrawn ([`redrawn_trial`]: a new fruit position
 //! in the same layout; for OLG, whose target stays fixed, the same plants at a new row
 //! position) until it has one, at most [`MAX_TARGET_REDRAWS`] times, the rule the
-//! collection applies to the training scenes. Without it 16 of the 61 trials of greenhouse
-//! seed 2025 had no bottleneck: the expert could not start there and any policy had to
-//! touch a plant, so they capped the expert's success rate at 45/61 and put a floor under
-//! every method's collision rate. The training scenes (`eval --settings train`) follow the
+//! collection applies to the training scenes. Without it 7 of the 61 trials of greenhouse
+//! seed 2025 have no bottleneck (16 with the axis grid of before 22 Dec): the expert could
+//! not start there and any policy had to touch a plant, so they would cap the expert's
+//! success rate and put a floor under every method's collision rate. The training scenes (`eval --settings train`) follow the
 //! same rule, so they are the scenes of the collection's first draw wherever its
 //! demonstrator did not give up.
 
@@ -66,18 +66,17 @@ pub fn first_reachable(
 mod tests {
     use super::*;
     use crate::SimConfig;
-    use crate::scene::Variety;
 
     #[test]
     fn a_trial_without_a_bottleneck_gets_a_reachable_target_pose_in_its_layout() {
         let seed = SimConfig::default().greenhouse_seed;
-        // tpg:0 has a bottleneck as drawn, tag:1 none (crate README).
+        // tpg:0 has a bottleneck as drawn, tpg:2 none (crate README).
         let kept = benchmark_trial("tpg:0".parse().unwrap(), seed).unwrap();
         assert_eq!(kept.redraws, 0);
         assert_eq!(kept.trial, trial("tpg:0".parse().unwrap(), seed).unwrap());
         assert!(kept.bottleneck.is_some());
 
-        let id = "tag:1".parse().unwrap();
+        let id = "tpg:2".parse().unwrap();
         let drawn = trial(id, seed).unwrap();
         assert!(bottleneck(&World::new(drawn.scene()), &Sawyer::new()).is_none());
         let b = benchmark_trial(id, seed).unwrap();
@@ -85,7 +84,7 @@ mod tests {
         assert_eq!(b.trial, redrawn_trial(drawn, b.redraws));
         assert_eq!(b.trial.id, id);
         assert_eq!(b.trial.spec.layout, drawn.spec.layout);
-        assert_eq!(b.trial.spec.target.variety, Variety::GreenBell);
+        assert_eq!(b.trial.spec.target.variety, drawn.spec.target.variety);
         assert_eq!(
             b.trial.spec.target.orientation,
             drawn.spec.target.orientation

@@ -15,11 +15,12 @@
 //!   0.07 m from its axis (below it when upright): 0.23 m short of the fruit centre at the
 //!   nominal stand-off.
 //!
-//! Search rule (the bottleneck is a function of the scene alone): the candidates are tried
-//! in a fixed order — for each stand-off of [`STANDOFFS_M`] (nominal first), for each roll
-//! of [`ROLLS_DEG`] (upright first), every axis of [`approach_axes`] (a coarse grid around
-//! the nominal axis, then a fine one) — and the first free one is the bottleneck
-//! ([`candidate`] says why one is not: a [`Rejection`]). A candidate is free when
+//! Search rule (the bottleneck is a function of the scene alone): for each stand-off of
+//! [`STANDOFFS_M`] (nominal first), for each roll of [`ROLLS_DEG`] (upright first), every
+//! axis of [`approach_axes`] is checked; at the first (stand-off, roll) with a free one,
+//! the bottleneck is the free axis deepest inside the free region (most free axes within
+//! [`GAP_RADIUS`] lattice steps, the earlier axis on ties; [`candidate`] says why an axis
+//! is not free: a [`Rejection`]). A candidate is free when
 //! 1. its IK solution is continuous from home along the straight tool path
 //!    ([`continuous_ik`]);
 //! 2. every robot part keeps [`BOTTLENECK_CLEARANCE_M`] from every obstacle;
@@ -33,15 +34,18 @@
 //! 5. the view rendered at [`VISIBILITY_CHECK_SIZE`] gives the fruit a valid target state
 //!    (no stereo shadow of a near leaf over it).
 //!
-//! On the training scenes and trial sets of greenhouse seed 2025 as drawn this finds a
-//! bottleneck in 65/90 training scenes (1, 12 and 12 missing in configurations 1–3), 14/20
-//! TPG, 14/21 OLG and 17/20 TAG trials. The rest have no free candidate: every line of
-//! sight that clears the foliage leads the approach through stems or leaves (see the crate
-//! README). Their target poses are redrawn ([`crate::trials::redrawn_trial`]): by
-//! `obstadiff collect` for the training scenes, by [`crate::benchmark`] for the trials.
+//! On the trial sets of greenhouse seed 2025 as drawn this finds a bottleneck in 17/20
+//! TPG, 17/21 OLG and 20/20 TAG trials, and in 79/90 training scenes (0, 1 and 10 missing
+//! in configurations 1–3). The rest have no free candidate: every line of sight that
+//! clears the foliage leads the approach through stems or leaves (see the crate README).
+//! Their target poses are redrawn ([`crate::trials::redrawn_trial`]): by `obstadiff
+//! collect` for the training scenes, by [`crate::benchmark`] for the trials.
+
+use std::collections::HashSet;
 
 use nalgebra::{Matrix3, UnitQuaternion};
 use obstadiff_core::{Pose, TargetStateParams, target_state};
+use rayon::prelude::*;
 
 use crate::arm::{IkParams, Joints, Sawyer, joint_gap};
 use crate::camera::{DepthSensor, Intrinsics, camera_in_tool};
@@ -69,9 +73,11 @@ pub const SIGHT_RADIUS_M: f64 = 0.01;
 
 /// Pitch (down) and yaw offsets of the candidate axes, degrees, in the order tried: a
 /// coarse grid (pitch −10…60° in 10° steps, yaw ±60° in 12° steps, nominal first), then a
-/// fine one (pitch −10…60° in 5° steps, yaw ±72° in 4° steps) nearest the nominal axis
+/// fine one (pitch −10…75° in 5° steps, yaw ±96° in 4° steps) nearest the nominal axis
 /// first, since the gaps in the foliage through which the camera sees the fruit are
-/// narrow.
+/// narrow. The fine grid reaches past the side of the obstacle row: with greenhouse seed
+/// 2025, 12 of the 20 trials whose upright tool has no free axis within pitch 60° and yaw
+/// ±72° have one at yaw −76…−88°.
 pub fn approach_axes() -> Vec<(f64, f64)> {
     let mut v = Vec::new();
     for pitch in [20.0, 30.0, 10.0, 40.0, 0.0, 50.0, 60.0, -10.0] {
@@ -81,8 +87,8 @@ pub fn approach_axes() -> Vec<(f64, f64)> {
             v.push((pitch, yaw));
         }
     }
-    let mut fine: Vec<(f64, f64)> = (-2..=12)
-        .flat_map(|p| (-18..=18).map(move |y| (5.0 * f64::from(p), 4.0 * f64::from(y))))
+    let mut fine: Vec<(f64, f64)> = (-2..=15)
+        .flat_map(|p| (-24..=24).map(move |y| (5.0 * f64::from(p), 4.0 * f64::from(y))))
         .filter(|a| !v.contains(a))
         .collect();
     let off_nominal = |(p, y): &(f64, f64)| (p - NOMINAL_PITCH_DEG).abs() + y.abs();
@@ -329,17 +335,55 @@ pub fn candidate(
     })
 }
 
-/// The bottleneck of the scene in `world`: the first free candidate, trying every axis
-/// of [`approach_axes`] at one (stand-off, roll) before the next, the stand-offs of
-/// [`STANDOFFS_M`] in the outer loop and the rolls of [`ROLLS_DEG`] in the inner one.
+/// Half-width, in steps of the axis lattice (5° pitch, 4° yaw), of the neighbourhood that
+/// ranks a free axis: the one with the most free axes within ±10° pitch and ±8° yaw wins.
+pub const GAP_RADIUS: i32 = 2;
+
+/// The bottleneck of the scene in `world`: at the first (stand-off, roll) with a free
+/// candidate — the stand-offs of [`STANDOFFS_M`] in the outer loop, the rolls of
+/// [`ROLLS_DEG`] in the inner one — the free axis of [`approach_axes`] deepest inside the
+/// free region: most free axes within [`GAP_RADIUS`], the earlier axis on ties. The free
+/// corridors through the foliage are narrow (a few lattice cells), and the first free axis
+/// in the search order lies on their edge, so that a tool a few degrees off it no longer
+/// has a free interaction; the teacher goes through the middle of the gap instead.
 pub fn bottleneck(world: &World, arm: &Sawyer) -> Option<Bottleneck> {
     let axes = approach_axes();
     STANDOFFS_M.iter().find_map(|&standoff| {
         ROLLS_DEG.iter().find_map(|&roll| {
-            axes.iter()
-                .find_map(|&(pitch, yaw)| candidate(world, arm, pitch, yaw, roll, standoff).ok())
+            let free: Vec<Bottleneck> = axes
+                .par_iter()
+                .filter_map(|&(pitch, yaw)| candidate(world, arm, pitch, yaw, roll, standoff).ok())
+                .collect();
+            deepest_in_gap(free)
         })
     })
+}
+
+/// The free candidate with the most free lattice neighbours within [`GAP_RADIUS`] (itself
+/// included); the first in `free`'s order among equals.
+fn deepest_in_gap(free: Vec<Bottleneck>) -> Option<Bottleneck> {
+    let cell = |b: &Bottleneck| {
+        (
+            (b.pitch_deg / 5.0).round() as i32,
+            (b.yaw_deg / 4.0).round() as i32,
+        )
+    };
+    let cells: HashSet<(i32, i32)> = free.iter().map(cell).collect();
+    let depth = |b: &Bottleneck| {
+        let (p, y) = cell(b);
+        cells
+            .iter()
+            .filter(|&&(q, z)| (q - p).abs() <= GAP_RADIUS && (z - y).abs() <= GAP_RADIUS)
+            .count()
+    };
+    let mut best: Option<(usize, Bottleneck)> = None;
+    for b in free {
+        let d = depth(&b);
+        if best.as_ref().is_none_or(|(bd, _)| d > *bd) {
+            best = Some((d, b));
+        }
+    }
+    best.map(|(_, b)| b)
 }
 #[cfg(test)]
 mod tests {
@@ -374,6 +418,36 @@ mod tests {
             assert!(approach_is_free(&w, &arm, &b.joints));
         }
         assert!(found >= 5, "{found}/6 scenes have a bottleneck");
+    }
+
+    #[test]
+    fn the_axis_deepest_inside_the_free_region_is_chosen() {
+        let at = |pitch_deg: f64, yaw_deg: f64| Bottleneck {
+            pose: Pose::new(V3::zeros(), UnitQuaternion::identity()),
+            joints: [0.0; 7],
+            pitch_deg,
+            yaw_deg,
+            roll_deg: 0.0,
+            axis: V3::x(),
+            standoff_m: CAMERA_STANDOFF_M,
+            clearance: BOTTLENECK_CLEARANCE_M,
+        };
+        // An isolated axis first in the search order, then a row of five axes 4° apart:
+        // the middle of the row has the most free neighbours.
+        let free = vec![
+            at(50.0, -72.0),
+            at(20.0, 0.0),
+            at(20.0, 4.0),
+            at(20.0, 8.0),
+            at(20.0, 12.0),
+            at(20.0, 16.0),
+        ];
+        let b = deepest_in_gap(free).unwrap();
+        assert_eq!((b.pitch_deg, b.yaw_deg), (20.0, 8.0));
+        // Equally deep: the first in the search order.
+        let b = deepest_in_gap(vec![at(20.0, 0.0), at(40.0, 0.0)]).unwrap();
+        assert_eq!(b.pitch_deg, 20.0);
+        assert!(deepest_in_gap(Vec::new()).is_none());
     }
 
     #[test]
