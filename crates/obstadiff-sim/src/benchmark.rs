@@ -10,9 +10,9 @@
 //! collection applies to the training scenes. Without it 7 of the 61 trials of greenhouse
 //! seed 2025 have no bottleneck (16 with the axis grid of before 22 Dec): the expert could
 //! not start there and any policy had to touch a plant, so they would cap the expert's
-//! success rate and put a floor under every method's collision rate. The training scenes (`eval --settings train`) follow the
-//! same rule, so they are the scenes of the collection's first draw wherever its
-//! demonstrator did not give up.
+//! success rate and put a floor under every method's collision rate. The training scenes
+//! (`eval --settings train`) follow the same rule, so they are the scenes of the
+//! collection's first draw wherever its demonstrator did not give up.
 
 use obstadiff_core::env::TrialId;
 

@@ -71,6 +71,9 @@ pub const BOTTLENECK_CLEARANCE_M: f64 = 0.014;
 /// Radius of the line-of-sight capsule from the camera to the fruit surface, metres.
 pub const SIGHT_RADIUS_M: f64 = 0.01;
 
+/// Steps of the fine axis lattice, degrees (pitch, yaw); the coarse grid lies on it.
+const LATTICE_STEP_DEG: (f64, f64) = (5.0, 4.0);
+
 /// Pitch (down) and yaw offsets of the candidate axes, degrees, in the order tried: a
 /// coarse grid (pitch −10…60° in 10° steps, yaw ±60° in 12° steps, nominal first), then a
 /// fine one (pitch −10…75° in 5° steps, yaw ±96° in 4° steps) nearest the nominal axis
@@ -88,7 +91,14 @@ pub fn approach_axes() -> Vec<(f64, f64)> {
         }
     }
     let mut fine: Vec<(f64, f64)> = (-2..=15)
-        .flat_map(|p| (-24..=24).map(move |y| (5.0 * f64::from(p), 4.0 * f64::from(y))))
+        .flat_map(|p| {
+            (-24..=24).map(move |y| {
+                (
+                    LATTICE_STEP_DEG.0 * f64::from(p),
+                    LATTICE_STEP_DEG.1 * f64::from(y),
+                )
+            })
+        })
         .filter(|a| !v.contains(a))
         .collect();
     let off_nominal = |(p, y): &(f64, f64)| (p - NOMINAL_PITCH_DEG).abs() + y.abs();
@@ -364,8 +374,8 @@ pub fn bottleneck(world: &World, arm: &Sawyer) -> Option<Bottleneck> {
 fn deepest_in_gap(free: Vec<Bottleneck>) -> Option<Bottleneck> {
     let cell = |b: &Bottleneck| {
         (
-            (b.pitch_deg / 5.0).round() as i32,
-            (b.yaw_deg / 4.0).round() as i32,
+            (b.pitch_deg / LATTICE_STEP_DEG.0).round() as i32,
+            (b.yaw_deg / LATTICE_STEP_DEG.1).round() as i32,
         )
     };
     let cells: HashSet<(i32, i32)> = free.iter().map(cell).collect();
@@ -385,6 +395,7 @@ fn deepest_in_gap(free: Vec<Bottleneck>) -> Option<Bottleneck> {
     }
     best.map(|(_, b)| b)
 }
+
 #[cfg(test)]
 mod tests {
     use super::*;
