@@ -28,7 +28,7 @@ use obstadiff_sim::expert::bottleneck::{
 use obstadiff_sim::geometry::V3;
 use obstadiff_sim::scene::{ObjectKind, Role, SceneSpec};
 use obstadiff_sim::trials::Trial;
-use obstadiff_sim::{GreenhouseEnv, Sawyer, SimConfig, World, trial};
+use obstadiff_sim::{GreenhouseEnv, Sawyer, SimConfig, World};
 use serde_json::Value;
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
@@ -199,11 +199,11 @@ fn main() -> Res<()> {
             continue;
         };
         let id: TrialId = format!("{setting}:{index}").parse()?;
-        let log: Value = serde_json::from_str(&std::fs::read_to_string(
+        let log_file: Value = serde_json::from_str(&std::fs::read_to_string(
             eval.join("logs")
                 .join(format!("{setting}_{:02}.json", index.parse::<usize>()?)),
         )?)?;
-        let log = &log["log"];
+        let log = &log_file["log"];
         let steps = log["steps"].as_array().ok_or("no steps")?;
         let switch = log["switch_step"].as_u64().ok_or("no switch")? as usize;
         let any_contact = steps.iter().any(|s| {
@@ -219,7 +219,11 @@ fn main() -> Res<()> {
         if !any_contact {
             continue;
         }
-        let t = trial(id, sim.greenhouse_seed)?;
+        // The trial as evaluated (a redrawn one where the drawn pose had no bottleneck).
+        let t: Trial = serde_json::from_value(log_file["trial"].clone())?;
+        if t.id != id {
+            return Err(format!("{id}: its log holds trial {}", t.id).into());
+        }
         let commands: Vec<Pose> = steps
             .iter()
             .map(|s| pose(&s["commanded"]))
