@@ -436,12 +436,21 @@ pub fn collect(
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
     let (tx, rx) = mpsc::channel::<(usize, Result<Recorded, ExpertError>)>();
+    // The demonstrators run in a pool of their own: the writer's codecs run on rayon's
+    // global pool from this thread, and while the demonstrators' loops held the global
+    // pool's threads every append waited for the whole collection (nothing reached the disk
+    // before the end, and every recorded demonstration waited in memory: 2 GB for the
+    // quick preset).
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(rayon::current_num_threads())
+        .build()
+        .context("starting the demonstrators' threads")?;
     std::thread::scope(|scope| -> Result<()> {
         let (todo, sim, params, next, stop) = (&todo, &sim, &params, &next, &stop);
-        let collect_cfg = &cfg.collect;
+        let (collect_cfg, pool) = (&cfg.collect, &pool);
         scope.spawn(move || {
-            rayon::scope(|s| {
-                for _ in 0..rayon::current_num_threads() {
+            pool.scope(|s| {
+                for _ in 0..pool.current_num_threads() {
                     let tx = tx.clone();
                     s.spawn(move |_| {
                         loop {

@@ -18,6 +18,11 @@ use obstadiff_sim::detector::SimDetector;
 use crate::config::Config;
 use crate::runtime::Perception;
 
+/// Demonstrations decoded at a time: the raw frames (RGB, depth and segmentation at the
+/// render size) of all 270 of the quick preset took 1.5 GB beside the 0.3 GB set they are
+/// reduced to.
+const EPISODES_PER_READ: usize = 8;
+
 /// Builds the training set of every demonstration in `dataset`, images as `input`.
 pub fn training_set(
     cfg: &Config,
@@ -31,7 +36,6 @@ pub fn training_set(
         "{}: the dataset has no demonstration",
         dataset.root().display()
     );
-    let frames = dataset.read_episodes(0..n)?;
     let ends = dataset.episode_ends().to_vec();
     let mut perception = Perception::new(
         cfg.tob.clone(),
@@ -40,32 +44,40 @@ pub fn training_set(
     );
     // Images go straight into the set's byte storage (see `obstadiff_policy::data`).
     let (h, w) = (cfg.tob.height as usize, cfg.tob.width as usize);
-    let (mut images, mut pixels) = (Vec::new(), Vec::new());
-    let (mut ee_poses, mut actions) = (Vec::new(), Vec::new());
+    let rows = ends.last().map_or(0, |&e| e as usize);
+    let mut images = Vec::with_capacity(rows * input.channels() * h * w);
+    let mut pixels = Vec::new();
+    let (mut ee_poses, mut actions) = (Vec::with_capacity(rows), Vec::with_capacity(rows));
     let mut start = 0usize;
-    for (ep, &end) in ends.iter().enumerate() {
-        perception.reset();
-        let mut detector = SimDetector::new(cfg.detector.clone(), false, seed ^ ep as u64)?;
-        for i in start..end as usize {
-            let obs = Observation {
-                rgb: frames.rgb_image(i)?,
-                depth: frames.depth_image(i)?,
-                seg: Some(frames.seg_map(i)?),
-                target_box: frames.target_bbox(i)?,
-                ee_pose: frames.ee_pose(i)?,
-                time: 0.0,
-            };
-            let dets = detector.detect(&obs)?;
-            let perceived = perception
-                .process(&obs, &dets)
-                .with_context(|| format!("episode {ep}, frame {i}"))?;
-            pixels.clear();
-            input.append_pixels(&perceived.frame, h, w, &mut pixels)?;
-            images.extend(pixels.iter().map(|&v| quantize(v)));
-            ee_poses.push(obs.ee_pose.canonical().to_vec7_f32());
-            actions.push(frames.action(i)?.canonical().to_vec7_f32());
+    for group in (0..n).step_by(EPISODES_PER_READ) {
+        let episodes = group..(group + EPISODES_PER_READ).min(n);
+        let frames = dataset.read_episodes(episodes.clone())?;
+        let first_row = start;
+        for ep in episodes {
+            let end = ends[ep] as usize;
+            perception.reset();
+            let mut detector = SimDetector::new(cfg.detector.clone(), false, seed ^ ep as u64)?;
+            for i in (start..end).map(|row| row - first_row) {
+                let obs = Observation {
+                    rgb: frames.rgb_image(i)?,
+                    depth: frames.depth_image(i)?,
+                    seg: Some(frames.seg_map(i)?),
+                    target_box: frames.target_bbox(i)?,
+                    ee_pose: frames.ee_pose(i)?,
+                    time: 0.0,
+                };
+                let dets = detector.detect(&obs)?;
+                let perceived = perception
+                    .process(&obs, &dets)
+                    .with_context(|| format!("episode {ep}, frame {}", i + first_row))?;
+                pixels.clear();
+                input.append_pixels(&perceived.frame, h, w, &mut pixels)?;
+                images.extend(pixels.iter().map(|&v| quantize(v)));
+                ee_poses.push(obs.ee_pose.canonical().to_vec7_f32());
+                actions.push(frames.action(i)?.canonical().to_vec7_f32());
+            }
+            start = end;
         }
-        start = end as usize;
     }
     Ok(TrainingSet::from_images(
         input.channels(),
