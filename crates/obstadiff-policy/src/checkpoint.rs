@@ -63,8 +63,12 @@ impl CheckpointKind for PolicyConfig {
         "obstadiff.normalizer",
     ];
     const MISSING_HINT: &'static str = "";
-    const INFERENCE_KEYS: &'static [&'static str] =
-        &["num_inference_steps", "n_action_steps", "inference_weights"];
+    const INFERENCE_KEYS: &'static [&'static str] = &[
+        "num_inference_steps",
+        "n_action_steps",
+        "inference_weights",
+        "samples_per_plan",
+    ];
 
     fn validate_config(&self) -> Result<()> {
         self.validate()

@@ -56,6 +56,9 @@ pub struct PolicyConfig {
     pub num_train_timesteps: usize,
     /// DDIM steps per re-plan (paper 100).
     pub num_inference_steps: usize,
+    /// Chunks sampled per re-plan (Diffusion Policy: 1). With more, the policy executes
+    /// their medoid, the sample nearest the others (see [`crate::policy::medoids`]).
+    pub samples_per_plan: usize,
     /// Frame of the predicted poses: `base` (absolute, Diffusion Policy) or `end-effector`
     /// (relative to the latest observed pose; see [`ActionFrame`]).
     pub action_frame: ActionFrame,
@@ -101,6 +104,7 @@ impl Default for PolicyConfig {
             step_embed_dim: 128,
             num_train_timesteps: 100,
             num_inference_steps: 100,
+            samples_per_plan: 1,
             prediction_type: PredictionType::Epsilon,
             action_frame: ActionFrame::Base,
             inference_weights: InferenceWeights::F32,
@@ -221,6 +225,9 @@ impl PolicyConfig {
                 "need 1 ≤ num_inference_steps ({}) ≤ num_train_timesteps ({})",
                 self.num_inference_steps, self.num_train_timesteps
             ));
+        }
+        if self.samples_per_plan == 0 {
+            return bad("samples_per_plan must be at least 1".into());
         }
         Ok(())
     }

@@ -52,6 +52,8 @@ pub struct OpenLoopReport {
     pub episodes: usize,
     pub windows: usize,
     pub ddim_steps: usize,
+    /// Chunks sampled per window (their medoid is compared).
+    pub samples_per_plan: usize,
     pub executed_position_mm: ErrorStats,
     pub executed_angle_deg: ErrorStats,
     pub horizon_position_mm: ErrorStats,
@@ -111,6 +113,7 @@ pub fn open_loop_errors(
         episodes: episodes.len(),
         windows: windows.len(),
         ddim_steps: c.num_inference_steps,
+        samples_per_plan: c.samples_per_plan,
         executed_position_mm: ErrorStats::of(exec_pos)?,
         executed_angle_deg: ErrorStats::of(exec_ang)?,
         horizon_position_mm: ErrorStats::of(all_pos)?,

@@ -63,8 +63,8 @@ impl DiffusionPolicy {
 
     /// Loads a checkpoint on the flex CPU device; with `expected`, a config that differs from
     /// the checkpoint's is an error naming the differing keys, except the DDIM step count,
-    /// the executed slice and the inference weights' storage, which the weights do not
-    /// depend on: the policy then takes `expected`'s.
+    /// the executed slice, the inference weights' storage and the samples per re-plan, which
+    /// the weights do not depend on: the policy then takes `expected`'s.
     pub fn load(path: &Path, expected: Option<&PolicyConfig>) -> Result<Self> {
         let mut trained = Trained::load(path, expected)?;
         if let Some(e) = expected {
@@ -72,6 +72,7 @@ impl DiffusionPolicy {
             c.num_inference_steps = e.num_inference_steps;
             c.n_action_steps = e.n_action_steps;
             c.inference_weights = e.inference_weights;
+            c.samples_per_plan = e.samples_per_plan;
         }
         Self::from_trained(trained)
     }
@@ -144,6 +145,18 @@ impl DiffusionPolicy {
     /// Encodes `batch · T_o` frames: `tobs` (the `image_input` image, C×H×W each, `[0, 1]`)
     /// and raw poses (7 each). The ResNet encoder sees the centre crop, as DP at evaluation.
     pub fn condition(&self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Conditioning> {
+        self.condition_repeated(tobs, poses, batch, 1)
+    }
+
+    /// [`Self::condition`] with each sample's condition repeated `repeats` times in a row
+    /// (the encoder still runs once per frame).
+    fn condition_repeated(
+        &self,
+        tobs: &[f32],
+        poses: &[f32],
+        batch: usize,
+        repeats: usize,
+    ) -> Result<Conditioning> {
         let c = &self.config;
         let mut poses = poses.to_vec();
         self.normalizer.ee_pose.normalize(&mut poses);
@@ -160,8 +173,13 @@ impl DiffusionPolicy {
             .into_data()
             .try_to_vec::<f32>()
             .map_err(|e| Error::Data(format!("reading the global condition: {e:?}")))?;
+        let width = global.len() / batch;
+        let global: Vec<f32> = global
+            .chunks_exact(width)
+            .flat_map(|row| std::iter::repeat_n(row, repeats).flatten().copied())
+            .collect();
         Ok(Conditioning {
-            film: self.unet.global_film(&global, batch)?,
+            film: self.unet.global_film(&global, batch * repeats)?,
         })
     }
 
@@ -190,12 +208,16 @@ impl DiffusionPolicy {
 
     /// A full re-plan: raw base-frame action values `batch × horizon × 7` (quaternions not
     /// yet normalised in the `base` action frame; normalised by the conversion otherwise).
+    /// With `samples_per_plan` = k > 1 it samples k chunks per history and keeps their
+    /// medoid.
     pub fn plan(&mut self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Vec<f32>> {
-        let cond = self.condition(tobs, poses, batch)?;
-        let mut x = self.initial_noise(batch);
+        let samples = self.config.samples_per_plan;
+        let cond = self.condition_repeated(tobs, poses, batch, samples)?;
+        let mut x = self.initial_noise(batch * samples);
         for index in 0..self.scheduler.timesteps.len() {
             self.denoise_step(&cond, &mut x, index)?;
         }
+        let mut x = medoids(&x, samples, self.config.horizon * POSE_DIM);
         self.normalizer.action.unnormalize(&mut x);
         self.config
             .action_frame
@@ -252,6 +274,38 @@ impl Policy for DiffusionPolicy {
     }
 }
 
+/// Of each run of `samples` consecutive chunks (`len` values each), the medoid: the chunk
+/// with the smallest summed Euclidean distance to the others of its run (the first such on
+/// ties). Unlike their mean it is one of the samples, so it never averages two ways round
+/// an obstacle into a path between them.
+pub fn medoids(chunks: &[f32], samples: usize, len: usize) -> Vec<f32> {
+    if samples <= 1 {
+        return chunks.to_vec();
+    }
+    let distance = |a: &[f32], b: &[f32]| -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(&p, &q)| f64::from(p - q).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    chunks
+        .chunks_exact(samples * len)
+        .flat_map(|run| {
+            let members: Vec<&[f32]> = run.chunks_exact(len).collect();
+            let total = |a: &[f32]| members.iter().map(|b| distance(a, b)).sum::<f64>();
+            let mut best = (0, f64::INFINITY);
+            for (i, m) in members.iter().enumerate() {
+                let t = total(m);
+                if t < best.1 {
+                    best = (i, t);
+                }
+            }
+            members[best.0].iter().copied()
+        })
+        .collect()
+}
+
 /// `rows` frames as tensors on `device`: `images` of `[channels, height, width]` each and
 /// normalised `poses` (7 each); an error when the sizes do not match (both policies).
 pub(crate) fn frame_tensors(
@@ -290,4 +344,24 @@ pub(crate) fn action_chunks(actions: &[f32], horizon: usize) -> Result<Vec<Actio
             Ok(ActionChunk { poses })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::medoids;
+
+    #[test]
+    fn the_medoid_is_the_sample_nearest_the_others() {
+        // Two runs of three one-value chunks, then a run of three two-value chunks.
+        assert_eq!(
+            medoids(&[0.0, 1.0, 10.0, 5.0, -4.0, 4.5], 3, 1),
+            vec![1.0, 4.5]
+        );
+        assert_eq!(
+            medoids(&[0.0, 0.0, 3.0, 4.0, 1.0, 1.0], 3, 2),
+            vec![1.0, 1.0]
+        );
+        // One sample per run is the identity.
+        assert_eq!(medoids(&[2.0, 3.0], 1, 1), vec![2.0, 3.0]);
+    }
 }

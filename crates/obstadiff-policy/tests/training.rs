@@ -199,6 +199,38 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
     assert!(DiffusionPolicy::load(&garbage, None).is_err());
 }
 
+/// With several samples per re-plan the policy executes one of the chunks the same noise
+/// gives one by one (their medoid), not a blend of them.
+#[test]
+fn several_samples_per_plan_execute_one_of_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = tiny_policy();
+    let report = one_epoch(&policy, dir.path());
+    let h = DEMOS.history(0, policy.n_obs_steps);
+    let mut single = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
+    let drawn = single.predict_batch(&[&h, &h, &h, &h]).unwrap();
+    let four = PolicyConfig {
+        samples_per_plan: 4,
+        ..policy.clone()
+    };
+    let mut medoid = DiffusionPolicy::load(&report.last_checkpoint, Some(&four)).unwrap();
+    let chosen = medoid.predict(&h).unwrap();
+    let gap = |x: &ActionChunk, y: &ActionChunk| -> f64 {
+        x.poses
+            .iter()
+            .zip(&y.poses)
+            .map(|(p, q)| p.position.metric_distance(&q.position))
+            .sum()
+    };
+    let gaps: Vec<f64> = drawn.iter().map(|d| gap(&chosen, d)).collect();
+    let spread = gap(&drawn[0], &drawn[1]).max(gap(&drawn[0], &drawn[2]));
+    assert!(spread > 1e-3, "the four draws coincide: {spread}");
+    assert!(
+        gaps.iter().any(|&g| g < 1e-5 * spread),
+        "the chosen chunk is none of the draws: {gaps:?}"
+    );
+}
+
 /// The observed pose enters the network with `qw ≥ 0`, the sign the training set is
 /// written in (the simulator and a robot may report either sign of one rotation).
 #[test]

@@ -29,6 +29,10 @@ pub struct OpenLoopArgs {
     /// DDIM steps per chunk (default: the run's).
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Chunks sampled per window, of which the medoid is compared (default: the run's
+    /// `policy.samples_per_plan`).
+    #[arg(long)]
+    pub samples: Option<usize>,
     /// Compare every N-th window of the held-out episodes.
     #[arg(long, default_value_t = 4)]
     pub stride: usize,
@@ -43,7 +47,11 @@ pub fn run(args: &OpenLoopArgs) -> Result<()> {
         run.root.display(),
         info.method.name()
     );
-    let cfg = Config::load(&run.config_path().to_string_lossy(), &[])?;
+    let mut cfg = Config::load(&run.config_path().to_string_lossy(), &[])?;
+    if let Some(samples) = args.samples {
+        ensure!(samples >= 1, "--samples must be at least 1");
+        cfg.policy.samples_per_plan = samples;
+    }
     let dataset = Dataset::open(&info.data)
         .with_context(|| format!("{}: the run's dataset", info.data.display()))?;
     let set = training_set(&cfg, &dataset, cfg.train.seed, info.method.image_input())?;
@@ -69,11 +77,12 @@ pub fn run(args: &OpenLoopArgs) -> Result<()> {
         )
     };
     println!(
-        "open-loop, {}: {} held-out episodes, {} windows, {} DDIM steps",
+        "open-loop, {}: {} held-out episodes, {} windows, {} DDIM steps, {} sample(s) per chunk",
         ckpt.display(),
         report.episodes,
         report.windows,
-        report.ddim_steps
+        report.ddim_steps,
+        report.samples_per_plan
     );
     row("executed: position mm", &report.executed_position_mm);
     row("executed: angle deg", &report.executed_angle_deg);
@@ -81,8 +90,12 @@ pub fn run(args: &OpenLoopArgs) -> Result<()> {
     row("horizon: angle deg", &report.horizon_angle_deg);
     row("hold pose: position mm", &report.hold_position_mm);
     row("hold pose: angle deg", &report.hold_angle_deg);
+    let samples = match report.samples_per_plan {
+        1 => String::new(),
+        n => format!("_{n}samples"),
+    };
     let out = run.root.join(format!(
-        "open_loop_{}_{}steps.json",
+        "open_loop_{}_{}steps{samples}.json",
         args.checkpoint, report.ddim_steps
     ));
     std::fs::write(&out, serde_json::to_string_pretty(&report)?)
