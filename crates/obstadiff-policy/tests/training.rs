@@ -166,14 +166,10 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
     let full = a.predict(&h).unwrap();
     let halved = d.predict(&h).unwrap();
     let other_noise = a.predict(&h).unwrap();
-    let gap = |x: &ActionChunk, y: &ActionChunk| -> f64 {
-        x.poses
-            .iter()
-            .zip(&y.poses)
-            .map(|(p, q)| p.position.metric_distance(&q.position))
-            .sum()
-    };
-    let (by_weights, by_noise) = (gap(&full, &halved), gap(&full, &other_noise));
+    let (by_weights, by_noise) = (
+        position_gap(&full, &halved),
+        position_gap(&full, &other_noise),
+    );
     eprintln!("f16 vs f32: {by_weights:.2e} m summed; another noise draw: {by_noise:.2e} m");
     assert!(by_weights * 5.0 < by_noise);
 
@@ -199,6 +195,15 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
     assert!(DiffusionPolicy::load(&garbage, None).is_err());
 }
 
+/// Summed position distance between two chunks (m).
+fn position_gap(x: &ActionChunk, y: &ActionChunk) -> f64 {
+    x.poses
+        .iter()
+        .zip(&y.poses)
+        .map(|(p, q)| p.position.metric_distance(&q.position))
+        .sum()
+}
+
 /// With several samples per re-plan the policy executes one of the chunks the same noise
 /// gives one by one (their medoid), not a blend of them.
 #[test]
@@ -215,15 +220,8 @@ fn several_samples_per_plan_execute_one_of_them() {
     };
     let mut medoid = DiffusionPolicy::load(&report.last_checkpoint, Some(&four)).unwrap();
     let chosen = medoid.predict(&h).unwrap();
-    let gap = |x: &ActionChunk, y: &ActionChunk| -> f64 {
-        x.poses
-            .iter()
-            .zip(&y.poses)
-            .map(|(p, q)| p.position.metric_distance(&q.position))
-            .sum()
-    };
-    let gaps: Vec<f64> = drawn.iter().map(|d| gap(&chosen, d)).collect();
-    let spread = gap(&drawn[0], &drawn[1]).max(gap(&drawn[0], &drawn[2]));
+    let gaps: Vec<f64> = drawn.iter().map(|d| position_gap(&chosen, d)).collect();
+    let spread = position_gap(&drawn[0], &drawn[1]).max(position_gap(&drawn[0], &drawn[2]));
     assert!(spread > 1e-3, "the four draws coincide: {spread}");
     assert!(
         gaps.iter().any(|&g| g < 1e-5 * spread),
