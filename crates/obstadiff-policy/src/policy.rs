@@ -294,14 +294,13 @@ pub fn medoids(chunks: &[f32], samples: usize, len: usize) -> Vec<f32> {
         .flat_map(|run| {
             let members: Vec<&[f32]> = run.chunks_exact(len).collect();
             let total = |a: &[f32]| members.iter().map(|b| distance(a, b)).sum::<f64>();
-            let mut best = (0, f64::INFINITY);
-            for (i, m) in members.iter().enumerate() {
-                let t = total(m);
-                if t < best.1 {
-                    best = (i, t);
-                }
-            }
-            members[best.0].iter().copied()
+            members
+                .iter()
+                .map(|&m| (total(m), m))
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map_or(&[][..], |(_, m)| m)
+                .iter()
+                .copied()
         })
         .collect()
 }

@@ -57,7 +57,8 @@ pub fn training_set(
             let end = ends[ep] as usize;
             perception.reset();
             let mut detector = SimDetector::new(cfg.detector.clone(), false, seed ^ ep as u64)?;
-            for i in (start..end).map(|row| row - first_row) {
+            for row in start..end {
+                let i = row - first_row;
                 let obs = Observation {
                     rgb: frames.rgb_image(i)?,
                     depth: frames.depth_image(i)?,
@@ -69,7 +70,7 @@ pub fn training_set(
                 let dets = detector.detect(&obs)?;
                 let perceived = perception
                     .process(&obs, &dets)
-                    .with_context(|| format!("episode {ep}, frame {}", i + first_row))?;
+                    .with_context(|| format!("episode {ep}, frame {row}"))?;
                 pixels.clear();
                 input.append_pixels(&perceived.frame, h, w, &mut pixels)?;
                 images.extend(pixels.iter().map(|&v| quantize(v)));

@@ -49,8 +49,8 @@ pub fn run(args: &OpenLoopArgs) -> Result<()> {
     );
     let mut cfg = Config::load(&run.config_path().to_string_lossy(), &[])?;
     if let Some(samples) = args.samples {
-        ensure!(samples >= 1, "--samples must be at least 1");
         cfg.policy.samples_per_plan = samples;
+        cfg.policy.validate()?;
     }
     let dataset = Dataset::open(&info.data)
         .with_context(|| format!("{}: the run's dataset", info.data.display()))?;
