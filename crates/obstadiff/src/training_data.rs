@@ -48,16 +48,15 @@ pub fn training_set(
     let mut images = Vec::with_capacity(rows * input.channels() * h * w);
     let mut pixels = Vec::new();
     let (mut ee_poses, mut actions) = (Vec::with_capacity(rows), Vec::with_capacity(rows));
-    let mut start = 0usize;
     for group in (0..n).step_by(EPISODES_PER_READ) {
         let episodes = group..(group + EPISODES_PER_READ).min(n);
+        let first_row = dataset.episode_rows(episodes.clone())?.start as usize;
         let frames = dataset.read_episodes(episodes.clone())?;
-        let first_row = start;
         for ep in episodes {
-            let end = ends[ep] as usize;
+            let ep_rows = dataset.episode_rows(ep..ep + 1)?;
             perception.reset();
             let mut detector = SimDetector::new(cfg.detector.clone(), false, seed ^ ep as u64)?;
-            for row in start..end {
+            for row in ep_rows.start as usize..ep_rows.end as usize {
                 let i = row - first_row;
                 let obs = Observation {
                     rgb: frames.rgb_image(i)?,
@@ -77,7 +76,6 @@ pub fn training_set(
                 ee_poses.push(obs.ee_pose.canonical().to_vec7_f32());
                 actions.push(frames.action(i)?.canonical().to_vec7_f32());
             }
-            start = end;
         }
     }
     Ok(TrainingSet::from_images(

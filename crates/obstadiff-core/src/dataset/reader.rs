@@ -181,9 +181,14 @@ impl Dataset {
         })
     }
 
+    /// Global step rows of the alignment episodes `episodes`.
+    pub fn episode_rows(&self, episodes: Range<usize>) -> Result<Range<u64>> {
+        Self::rows(&self.episode_ends, episodes)
+    }
+
     /// All keys of the alignment episodes `episodes`.
     pub fn read_episodes(&self, episodes: Range<usize>) -> Result<Frames> {
-        let rows = Self::rows(&self.episode_ends, episodes)?;
+        let rows = self.episode_rows(episodes)?;
         self.data.read_frames(self.manifest.resolution, rows)
     }
 
