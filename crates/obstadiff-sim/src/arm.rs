@@ -196,6 +196,9 @@ pub struct IkFailure {
 /// solve settle the posture to [`IkParams::posture_tolerance`] along a 1 cm path.
 pub const POSTURE_GAIN: f64 = 0.5;
 
+/// Gain of the limit term of [`IkParams::limit_margin`].
+const LIMIT_GAIN: f64 = 0.5;
+
 /// Settings of the damped-least-squares solver.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IkParams {
@@ -217,6 +220,12 @@ pub struct IkParams {
     /// With the posture term on, a descent ends only when its whole step (task and
     /// posture) is below this many radians, so the redundant joint has settled too.
     pub posture_tolerance: f64,
+    /// A solution with a joint nearer than this to a limit, radians, is moved along the
+    /// self-motion until every joint is this far from its limits where the pose allows
+    /// (null-space term `(I − J⁺J)·LIMIT_GAIN·(margin − distance)` away from the limit); 0
+    /// disables it. Plain DLS stops at the first solution from the seed, so a path can
+    /// drive the elbow's roll into its limit although the pose has solutions clear of it.
+    pub limit_margin: f64,
 }
 
 impl Default for IkParams {
@@ -230,6 +239,7 @@ impl Default for IkParams {
             rotation_weight: 0.3,
             posture_gain: 0.0,
             posture_tolerance: 1e-4,
+            limit_margin: 0.0,
         }
     }
 }
@@ -402,13 +412,16 @@ impl Sawyer {
     }
 
     /// One descent from `q`: plain damped least squares to the first solution, then, when
-    /// `p.posture_gain > 0`, a second descent with the posture term from it (see
+    /// `p.posture_gain > 0` or a joint is within `p.limit_margin` of a limit, a second
+    /// descent with the null-space pull from it (see
     /// [`Sawyer::ik`]). The plain solution stands where the second one fails or ends at a
     /// joint limit, so the posture term never costs a solution: reaching the pose first
     /// and settling the posture after keeps the solver's reach that of plain DLS.
     fn dls(&self, target: &Pose, q: Joints, p: &IkParams) -> Result<Joints, (f64, f64)> {
         let plain = self.descend(target, q, p, false)?;
-        if p.posture_gain <= 0.0 {
+        let near_limit = (0..DOF)
+            .any(|i| (plain[i] - self.lower[i]).min(self.upper[i] - plain[i]) < p.limit_margin);
+        if p.posture_gain <= 0.0 && !near_limit {
             return Ok(plain);
         }
         match self.descend(target, plain, p, true) {
@@ -417,14 +430,25 @@ impl Sawyer {
         }
     }
 
-    /// Damped-least-squares iterations from `q` (with the posture term if `posture`)
-    /// until the pose is within tolerance (and, with the posture term, its step settled).
+    /// The joint motion the second descent projects onto the self-motion: towards home
+    /// ([`IkParams::posture_gain`]) and away from every limit nearer than
+    /// [`IkParams::limit_margin`].
+    fn null_pull(&self, q: &Joints, p: &IkParams) -> SVector<f64, DOF> {
+        SVector::<f64, DOF>::from_fn(|i, _| {
+            let from_lower = (p.limit_margin - (q[i] - self.lower[i])).max(0.0);
+            let from_upper = (p.limit_margin - (self.upper[i] - q[i])).max(0.0);
+            p.posture_gain * (self.home[i] - q[i]) + LIMIT_GAIN * (from_lower - from_upper)
+        })
+    }
+
+    /// Damped-least-squares iterations from `q` (with the null-space pull if `settle`)
+    /// until the pose is within tolerance (and, if `settle`, the whole step settled).
     fn descend(
         &self,
         target: &Pose,
         mut q: Joints,
         p: &IkParams,
-        posture: bool,
+        settle: bool,
     ) -> Result<Joints, (f64, f64)> {
         let mut err = (f64::INFINITY, f64::INFINITY);
         for _ in 0..p.iterations {
@@ -434,7 +458,7 @@ impl Sawyer {
             let er = (target.rotation * f.tip.rotation.inverse()).scaled_axis();
             err = (ep.norm(), er.norm());
             let reached = err.0 < p.position_tolerance && err.1 < p.rotation_tolerance;
-            if reached && !posture {
+            if reached && !settle {
                 return Ok(q);
             }
             let mut j = SMatrix::<f64, 6, DOF>::zeros();
@@ -459,13 +483,12 @@ impl Sawyer {
                 return Err(err);
             };
             let mut dq = j.transpose() * chol.solve(&e);
-            if posture {
+            if settle {
                 // The exact projector `I − Jᵀ(JJᵀ)⁻¹J`: the damped one would leak the pull
                 // into the task and leave the descent's fixed point off the target (by
                 // ≈ λ²/σ·k·|q_pref − q|, millimetres). Skipped where J is singular.
                 if let Some(exact) = (j * j.transpose()).cholesky() {
-                    let r =
-                        SVector::<f64, DOF>::from_fn(|i, _| p.posture_gain * (self.home[i] - q[i]));
+                    let r = self.null_pull(&q, p);
                     dq += r - j.transpose() * exact.solve(&(j * r));
                 }
                 if reached && dq.amax() < p.posture_tolerance {
@@ -616,6 +639,33 @@ mod tests {
         };
         let q = s.ik(&home_pose(), &s.home(), &params).unwrap();
         assert!((0..DOF).all(|i| (q[i] - s.home()[i]).abs() < 1e-3));
+        solves_99_percent_of_reachable_poses(&s, &params);
+    }
+
+    #[test]
+    fn with_a_limit_margin_a_joint_at_its_limit_moves_off_it_and_the_tool_stays() {
+        let s = Sawyer::new();
+        // Where a policy drove the arm in an evaluation (tpg:4): j2 0.005 rad below its upper
+        // limit, one step before it reached it. A solution of its own pose, so plain DLS
+        // keeps it where it is.
+        let q = [0.2944, -0.6247, 3.0374, -1.1384, -0.8795, -1.1183, 0.4886];
+        let pose = s.tip_pose(&q);
+        let plain = s.ik(&pose, &q, &IkParams::default()).unwrap();
+        assert!((plain[2] - q[2]).abs() < 1e-9);
+        let margin = 0.3;
+        let params = IkParams {
+            limit_margin: margin,
+            ..IkParams::default()
+        };
+        let moved = s.ik(&pose, &q, &params).unwrap();
+        let clear = (0..DOF)
+            .map(|i| (moved[i] - s.lower[i]).min(s.upper[i] - moved[i]))
+            .fold(f64::INFINITY, f64::min);
+        assert!(clear > margin - 0.05, "nearest limit {clear} rad away");
+        let reached = s.tip_pose(&moved);
+        assert!(reached.distance(&pose) < 1e-3 && reached.angle_to(&pose) < 1e-2);
+        // A solution already clear of every limit is left alone.
+        assert_eq!(s.ik(&pose, &moved, &params).unwrap(), moved);
         solves_99_percent_of_reachable_poses(&s, &params);
     }
 }
