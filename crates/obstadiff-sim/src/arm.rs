@@ -334,10 +334,14 @@ impl Sawyer {
 
     /// Whether a joint is within [`JOINT_LIMIT_TOLERANCE`] of a limit.
     pub fn at_limit(&self, q: &Joints) -> bool {
-        (0..DOF).any(|i| {
-            q[i] - self.lower[i] < JOINT_LIMIT_TOLERANCE
-                || self.upper[i] - q[i] < JOINT_LIMIT_TOLERANCE
-        })
+        self.limit_clearance(q) < JOINT_LIMIT_TOLERANCE
+    }
+
+    /// How far the joint nearest to one of its limits is from it, radians.
+    pub fn limit_clearance(&self, q: &Joints) -> f64 {
+        (0..DOF)
+            .map(|i| (q[i] - self.lower[i]).min(self.upper[i] - q[i]))
+            .fold(f64::INFINITY, f64::min)
     }
 
     fn clamp(&self, q: &mut Joints) {
@@ -419,9 +423,7 @@ impl Sawyer {
     /// and settling the posture after keeps the solver's reach that of plain DLS.
     fn dls(&self, target: &Pose, q: Joints, p: &IkParams) -> Result<Joints, (f64, f64)> {
         let plain = self.descend(target, q, p, false)?;
-        let near_limit = (0..DOF)
-            .any(|i| (plain[i] - self.lower[i]).min(self.upper[i] - plain[i]) < p.limit_margin);
-        if p.posture_gain <= 0.0 && !near_limit {
+        if p.posture_gain <= 0.0 && self.limit_clearance(&plain) >= p.limit_margin {
             return Ok(plain);
         }
         match self.descend(target, plain, p, true) {
@@ -658,9 +660,7 @@ mod tests {
             ..IkParams::default()
         };
         let moved = s.ik(&pose, &q, &params).unwrap();
-        let clear = (0..DOF)
-            .map(|i| (moved[i] - s.lower[i]).min(s.upper[i] - moved[i]))
-            .fold(f64::INFINITY, f64::min);
+        let clear = s.limit_clearance(&moved);
         assert!(clear > margin - 0.05, "nearest limit {clear} rad away");
         let reached = s.tip_pose(&moved);
         assert!(reached.distance(&pose) < 1e-3 && reached.angle_to(&pose) < 1e-2);
