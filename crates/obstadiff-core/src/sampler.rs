@@ -90,6 +90,11 @@ impl SequenceSampler {
         self.spec
     }
 
+    /// The global frame range of the episode sample `i` comes from.
+    pub fn episode(&self, i: usize) -> Option<std::ops::Range<usize>> {
+        self.windows.get(i).map(|&(start, end, _)| start..end)
+    }
+
     /// Global frame indices of sample `i`: `horizon` entries, padded by repetition.
     pub fn frames(&self, i: usize) -> Option<Vec<usize>> {
         let &(start, end, offset) = self.windows.get(i)?;

@@ -68,6 +68,7 @@ impl CheckpointKind for PolicyConfig {
         "n_action_steps",
         "inference_weights",
         "samples_per_plan",
+        "sample_choice",
     ];
 
     fn validate_config(&self) -> Result<()> {

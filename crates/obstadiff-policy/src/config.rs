@@ -57,8 +57,10 @@ pub struct PolicyConfig {
     /// DDIM steps per re-plan (paper 100).
     pub num_inference_steps: usize,
     /// Chunks sampled per re-plan (Diffusion Policy: 1). With more, the policy executes
-    /// their medoid, the sample nearest the others (see [`crate::policy::medoids`]).
+    /// one of them, chosen by `sample_choice`.
     pub samples_per_plan: usize,
+    /// Which of several samples per re-plan is executed (see [`SampleChoice`]).
+    pub sample_choice: SampleChoice,
     /// Frame of the predicted poses: `base` (absolute, Diffusion Policy) or `end-effector`
     /// (relative to the latest observed pose; see [`ActionFrame`]).
     pub action_frame: ActionFrame,
@@ -71,6 +73,21 @@ pub struct PolicyConfig {
     pub inference_weights: InferenceWeights,
     /// Seed of the weight initialisation and of the sampling noise.
     pub seed: u64,
+}
+
+/// Which of a re-plan's `samples_per_plan` chunks the policy executes. Not a property of the
+/// checkpoint.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SampleChoice {
+    /// The sample nearest the others ([`crate::policy::medoids`]).
+    #[default]
+    Medoid,
+    /// The sample whose positions over the steps it shares with the previous chunk are
+    /// nearest that chunk's (the backward coherence of Liu et al.'s bidirectional decoding),
+    /// so that successive chunks keep to one way round an obstacle; the medoid at an
+    /// episode's first re-plan ([`crate::policy::most_coherent`]).
+    Coherent,
 }
 
 /// Storage of the inference U-Net's convolution weights. `F16` rounds each weight to the
@@ -105,6 +122,7 @@ impl Default for PolicyConfig {
             num_train_timesteps: 100,
             num_inference_steps: 100,
             samples_per_plan: 1,
+            sample_choice: SampleChoice::Medoid,
             prediction_type: PredictionType::Epsilon,
             action_frame: ActionFrame::Base,
             inference_weights: InferenceWeights::F32,
@@ -277,6 +295,13 @@ pub struct TrainConfig {
     /// methods crop instead, see `resnet`).
     #[serde(default)]
     pub shift_px: usize,
+    /// Final-approach emphasis: training windows whose current observation has the tool
+    /// within `approach_radius_m` of its episode's last pose (the bottleneck) are drawn
+    /// `approach_repeat` times as often, at the same number of optimiser steps per epoch.
+    /// The switch pose decides the replay; this spends more of the budget on it. 0 / 1 = off
+    /// (Diffusion Policy draws every window once per epoch).
+    pub approach_radius_m: f64,
+    pub approach_repeat: usize,
 }
 
 impl TrainConfig {
@@ -307,6 +332,8 @@ impl Default for TrainConfig {
             seed: 0,
             progress: true,
             shift_px: 0,
+            approach_radius_m: 0.0,
+            approach_repeat: 1,
         }
     }
 }
@@ -325,6 +352,14 @@ impl TrainConfig {
         }
         if !(0.0..=1.0).contains(&self.ema_max_decay) || self.ema_inv_gamma <= 0.0 {
             return bad("ema_max_decay must be in [0, 1] and ema_inv_gamma positive".into());
+        }
+        if !(self.approach_radius_m >= 0.0 && self.approach_radius_m.is_finite())
+            || self.approach_repeat == 0
+        {
+            return bad(format!(
+                "approach_radius_m = {} must be ≥ 0 and approach_repeat = {} at least 1",
+                self.approach_radius_m, self.approach_repeat
+            ));
         }
         Ok(())
     }

@@ -13,12 +13,19 @@ use rand_chacha::ChaCha8Rng;
 use crate::{Error, Result};
 
 /// The generator of `epoch` (seeded by `(seed, epoch)`; the trainer goes on drawing from it
-/// after the shuffle) and the shuffled order of `n` training windows.
-pub(crate) fn epoch_order(seed: u64, epoch: usize, n: usize) -> (ChaCha8Rng, Vec<usize>) {
+/// after the shuffle) and the epoch's order of training windows: window `i` enters the pool
+/// `repeats[i]` times, the pool is shuffled and its first `repeats.len()` entries are the
+/// epoch, so the steps per epoch do not change. With every repeat 1 this is a permutation.
+pub(crate) fn epoch_order(seed: u64, epoch: usize, repeats: &[usize]) -> (ChaCha8Rng, Vec<usize>) {
     let mut rng =
         ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64);
-    let mut order: Vec<usize> = (0..n).collect();
+    let mut order: Vec<usize> = repeats
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &r)| std::iter::repeat_n(i, r))
+        .collect();
     order.shuffle(&mut rng);
+    order.truncate(repeats.len());
     (rng, order)
 }
 
@@ -157,13 +164,29 @@ mod tests {
 
     #[test]
     fn epoch_order_is_a_seeded_permutation() {
-        let (_, a) = epoch_order(7, 3, 50);
-        let (_, b) = epoch_order(7, 3, 50);
-        let (_, c) = epoch_order(7, 4, 50);
+        let ones = [1; 50];
+        let (_, a) = epoch_order(7, 3, &ones);
+        let (_, b) = epoch_order(7, 3, &ones);
+        let (_, c) = epoch_order(7, 4, &ones);
         assert_eq!(a, b);
         assert_ne!(a, c);
         let mut sorted = a.clone();
         sorted.sort_unstable();
         assert_eq!(sorted, (0..50).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn repeated_windows_are_drawn_more_often_at_the_same_epoch_length() {
+        // Windows 0..10 enter the pool 4 times, 10..100 once: 130 entries, 100 drawn.
+        let repeats: Vec<usize> = (0..100).map(|i| if i < 10 { 4 } else { 1 }).collect();
+        let mut favoured = 0;
+        for epoch in 1..=20 {
+            let (_, order) = epoch_order(1, epoch, &repeats);
+            assert_eq!(order.len(), 100);
+            assert!(order.iter().all(|&i| i < 100));
+            favoured += order.iter().filter(|&&i| i < 10).count();
+        }
+        // Expected 20 · 100 · 40 / 130 ≈ 615 against 200 without repeats.
+        assert!((500..730).contains(&favoured), "{favoured}");
     }
 }

@@ -76,7 +76,8 @@ pub mod unet;
 pub mod unet_infer;
 
 pub use config::{
-    ActionFrame, EncoderKind, InferenceWeights, LrScheduler, POSE_DIM, PolicyConfig, TrainConfig,
+    ActionFrame, EncoderKind, InferenceWeights, LrScheduler, POSE_DIM, PolicyConfig, SampleChoice,
+    TrainConfig,
 };
 pub use data::TrainingSet;
 pub use error::{Error, Result};

@@ -9,6 +9,7 @@
 //! angle between the sampled (re-normalised) and the demonstrated quaternion, in degrees.
 
 use obstadiff_core::Pose;
+use obstadiff_core::policy::Policy;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec};
 use obstadiff_core::target_state::percentile;
 use serde::Serialize;
@@ -91,6 +92,8 @@ pub fn open_loop_errors(
             }
             frames.push(f);
         }
+        // Each window is its own episode: no previous chunk to be coherent with.
+        policy.reset();
         let actions = policy.plan(&images, &poses, chunk.len())?;
         for (sampled, f) in actions.chunks(c.horizon * POSE_DIM).zip(&frames) {
             let held = Pose::from_vec7_f32(data.ee_pose(f[c.n_obs_steps - 1]))?;

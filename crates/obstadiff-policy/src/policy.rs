@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::checkpoint::Trained;
-use crate::config::{InferenceWeights, POSE_DIM, PolicyConfig};
+use crate::config::{InferenceWeights, POSE_DIM, PolicyConfig, SampleChoice};
 use crate::model::DiffusionModel;
 use crate::normalizer::Normalizer;
 use crate::resnet::{Crop, ObsEncoder};
@@ -48,6 +48,9 @@ pub struct DiffusionPolicy {
     /// The network output of the current step (reused).
     output: Vec<f32>,
     rng: ChaCha8Rng,
+    /// The last re-plan's base-frame chunks (`batch × horizon × 7`), for
+    /// [`SampleChoice::Coherent`]; cleared at every episode's start.
+    previous: Vec<f32>,
 }
 
 impl DiffusionPolicy {
@@ -63,7 +66,8 @@ impl DiffusionPolicy {
 
     /// Loads a checkpoint on the flex CPU device; with `expected`, a config that differs from
     /// the checkpoint's is an error naming the differing keys, except the DDIM step count,
-    /// the executed slice, the inference weights' storage and the samples per re-plan, which
+    /// the executed slice, the inference weights' storage and the samples per re-plan and
+    /// their choice, which
     /// the weights do not depend on: the policy then takes `expected`'s.
     pub fn load(path: &Path, expected: Option<&PolicyConfig>) -> Result<Self> {
         let mut trained = Trained::load(path, expected)?;
@@ -73,6 +77,7 @@ impl DiffusionPolicy {
             c.n_action_steps = e.n_action_steps;
             c.inference_weights = e.inference_weights;
             c.samples_per_plan = e.samples_per_plan;
+            c.sample_choice = e.sample_choice;
         }
         Self::from_trained(trained)
     }
@@ -106,6 +111,7 @@ impl DiffusionPolicy {
             step_film,
             output: Vec::new(),
             rng,
+            previous: Vec::new(),
         })
     }
 
@@ -208,20 +214,39 @@ impl DiffusionPolicy {
 
     /// A full re-plan: raw base-frame action values `batch × horizon × 7` (quaternions not
     /// yet normalised in the `base` action frame; normalised by the conversion otherwise).
-    /// With `samples_per_plan` = k > 1 it samples k chunks per history and keeps their
-    /// medoid.
+    /// With `samples_per_plan` = k > 1 it samples k chunks per history and keeps one, chosen
+    /// by `sample_choice` (the coherent choice against the previous call's chunks, until
+    /// [`Policy::reset`]).
     pub fn plan(&mut self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Vec<f32>> {
-        let samples = self.config.samples_per_plan;
+        let c = &self.config;
+        let (samples, len) = (c.samples_per_plan, c.horizon * POSE_DIM);
         let cond = self.condition_repeated(tobs, poses, batch, samples)?;
         let mut x = self.initial_noise(batch * samples);
         for index in 0..self.scheduler.timesteps.len() {
             self.denoise_step(&cond, &mut x, index)?;
         }
-        let mut x = medoids(&x, samples, self.config.horizon * POSE_DIM);
+        let c = &self.config;
+        let coherent = c.sample_choice == SampleChoice::Coherent
+            && samples > 1
+            && self.previous.len() == batch * len;
+        let mut x = if coherent {
+            x
+        } else {
+            medoids(&x, samples, len)
+        };
+        let rows = if coherent { batch * samples } else { batch };
         self.normalizer.action.unnormalize(&mut x);
-        self.config
-            .action_frame
-            .to_base(&mut x, poses, batch, self.config.n_obs_steps)?;
+        let frame = c.n_obs_steps * POSE_DIM;
+        let poses: Vec<f32> = poses
+            .chunks_exact(frame)
+            .flat_map(|p| std::iter::repeat_n(p, rows / batch).flatten().copied())
+            .collect();
+        c.action_frame
+            .to_base(&mut x, &poses, rows, c.n_obs_steps)?;
+        if coherent {
+            x = most_coherent(&x, &self.previous, samples, c.horizon, c.n_action_steps);
+        }
+        self.previous.clone_from(&x);
         Ok(x)
     }
 
@@ -272,6 +297,53 @@ impl Policy for DiffusionPolicy {
         let actions = self.plan(&tobs, &poses, histories.len())?;
         action_chunks(&actions, self.config.horizon)
     }
+
+    fn reset(&mut self) {
+        self.previous.clear();
+    }
+}
+
+/// Of each run of `samples` consecutive base-frame chunks (`horizon` poses each), the one
+/// whose positions over the steps it shares with its history's `previous` chunk are nearest
+/// that chunk's: the new chunk starts `shift` steps after the previous one (the actions
+/// executed in between), so its step `j` is the previous chunk's `j + shift`. Summed
+/// Euclidean distance in metres; the first such on ties; with no shared step, the first
+/// sample.
+pub fn most_coherent(
+    chunks: &[f32],
+    previous: &[f32],
+    samples: usize,
+    horizon: usize,
+    shift: usize,
+) -> Vec<f32> {
+    let len = horizon * POSE_DIM;
+    let position = |c: &[f32], j: usize| -> [f32; 3] {
+        let p = &c[j * POSE_DIM..];
+        [p[0], p[1], p[2]]
+    };
+    chunks
+        .chunks_exact(samples * len)
+        .zip(previous.chunks_exact(len))
+        .flat_map(|(run, prev)| {
+            let cost = |m: &[f32]| -> f64 {
+                (0..horizon.saturating_sub(shift))
+                    .map(|j| {
+                        let (a, b) = (position(m, j), position(prev, j + shift));
+                        (0..3)
+                            .map(|k| f64::from(a[k] - b[k]).powi(2))
+                            .sum::<f64>()
+                            .sqrt()
+                    })
+                    .sum()
+            };
+            run.chunks_exact(len)
+                .map(|m| (cost(m), m))
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map_or(&[][..], |(_, m)| m)
+                .iter()
+                .copied()
+        })
+        .collect()
 }
 
 /// Of each run of `samples` consecutive chunks (`len` values each), the medoid: the chunk
@@ -347,7 +419,7 @@ pub(crate) fn action_chunks(actions: &[f32], horizon: usize) -> Result<Vec<Actio
 
 #[cfg(test)]
 mod tests {
-    use super::medoids;
+    use super::{POSE_DIM, medoids, most_coherent};
 
     #[test]
     fn the_medoid_is_the_sample_nearest_the_others() {
@@ -362,5 +434,29 @@ mod tests {
         );
         // One sample per run is the identity.
         assert_eq!(medoids(&[2.0, 3.0], 1, 1), vec![2.0, 3.0]);
+    }
+
+    #[test]
+    fn the_coherent_sample_continues_the_previous_chunk() {
+        // Chunks of 4 poses moving along x; the new chunk starts 2 steps later, so its
+        // steps 0, 1 are the previous chunk's 2, 3 (x = 0.2, 0.3).
+        let chunk = |xs: [f32; 4]| -> Vec<f32> {
+            xs.iter()
+                .flat_map(|&x| [x, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+                .collect()
+        };
+        let previous = chunk([0.0, 0.1, 0.2, 0.3]);
+        let away = chunk([0.5, 0.6, 0.7, 0.8]);
+        let on = chunk([0.21, 0.29, 0.9, 0.9]);
+        let stay = chunk([0.0, 0.1, 0.2, 0.3]);
+        let run: Vec<f32> = [away.clone(), on.clone(), stay].concat();
+        assert_eq!(most_coherent(&run, &previous, 3, 4, 2), on);
+        // Two histories: each run is compared with its own previous chunk.
+        let both: Vec<f32> = [run.clone(), run].concat();
+        let previous2: Vec<f32> = [previous, chunk([0.4, 0.5, 0.6, 0.7])].concat();
+        let chosen = most_coherent(&both, &previous2, 3, 4, 2);
+        assert_eq!(chosen.len(), 2 * 4 * POSE_DIM);
+        assert_eq!(&chosen[..4 * POSE_DIM], &on[..]);
+        assert_eq!(&chosen[4 * POSE_DIM..], &away[..]);
     }
 }

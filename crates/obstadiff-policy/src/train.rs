@@ -234,6 +234,30 @@ fn resume_mismatch(stored: &TrainConfig, now: &TrainConfig) -> Option<String> {
         .then(|| format!("train config differs: resume.bin has {stored:?}, config is {now:?}"))
 }
 
+/// How often each training window enters an epoch's pool (`train.approach_radius_m`,
+/// `train.approach_repeat`): `approach_repeat` times when the tool at the window's current
+/// observation is within the radius of its episode's last pose, once otherwise.
+fn approach_repeats(
+    data: &TrainingSet,
+    sampler: &SequenceSampler,
+    policy: &PolicyConfig,
+    train: &TrainConfig,
+) -> Result<Vec<usize>> {
+    (0..sampler.len())
+        .map(|i| {
+            let (frames, episode) = sampler
+                .frames(i)
+                .zip(sampler.episode(i))
+                .ok_or_else(|| Error::Data(format!("training window {i} out of range")))?;
+            let now = data.ee_pose(frames[policy.n_obs_steps - 1]);
+            let last = data.ee_pose(episode.end - 1);
+            let d2: f32 = (0..3).map(|k| (now[k] - last[k]).powi(2)).sum();
+            let near = f64::from(d2.sqrt()) <= train.approach_radius_m;
+            Ok(if near { train.approach_repeat } else { 1 })
+        })
+        .collect()
+}
+
 /// Trains the policy on `data` and writes checkpoints and the log to `out_dir`. With
 /// `resume`, continues from `out_dir/resume.bin` when it exists.
 pub fn train(
@@ -276,6 +300,16 @@ pub fn train(
         return Err(Error::Data(
             "no training window (episodes too short?)".into(),
         ));
+    }
+    let repeats = approach_repeats(data, &train_sampler, policy, train)?;
+    if train.progress && train.approach_repeat > 1 {
+        let near = repeats.iter().filter(|&&r| r > 1).count();
+        eprintln!(
+            "final approach: {near} of {} training windows within {} m of the bottleneck, drawn {}×",
+            repeats.len(),
+            train.approach_radius_m,
+            train.approach_repeat
+        );
     }
     let schedule = NoiseSchedule::squaredcos_cap_v2(policy.num_train_timesteps)?;
     let plain = Device::flex();
@@ -367,7 +401,7 @@ pub fn train(
         if stopped_early {
             break;
         }
-        let (mut rng, order) = epoch_order(train.seed, epoch, train_sampler.len());
+        let (mut rng, order) = epoch_order(train.seed, epoch, &repeats);
         let mut crop_rng = ChaCha8Rng::seed_from_u64(
             train.seed.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ epoch as u64 ^ 0x6372_6f70,
         );
@@ -536,5 +570,46 @@ mod tests {
             "{moved} of {} moved",
             samples.len()
         );
+    }
+
+    #[test]
+    fn windows_near_the_last_pose_are_repeated_only_when_asked() {
+        let policy = PolicyConfig::tiny();
+        // One episode of 24 steps along x, 1 cm apart: the last pose at x = 0.23.
+        let n = 24;
+        let poses: Vec<[f32; POSE_DIM]> = (0..n)
+            .map(|i| [0.01 * i as f32, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0])
+            .collect();
+        let data = TrainingSet::new(
+            8,
+            8,
+            vec![0.0; n * 4 * 64],
+            poses.clone(),
+            poses,
+            vec![n as u64],
+        )
+        .unwrap();
+        let spec = SequenceSpec::diffusion_policy(policy.horizon, 2, policy.n_action_steps);
+        let sampler = SequenceSampler::new(data.episode_ends(), &[0], spec).unwrap();
+        let off = TrainConfig::default();
+        assert!(
+            approach_repeats(&data, &sampler, &policy, &off)
+                .unwrap()
+                .iter()
+                .all(|&r| r == 1)
+        );
+        let near = TrainConfig {
+            approach_radius_m: 0.085,
+            approach_repeat: 3,
+            ..TrainConfig::default()
+        };
+        let repeats = approach_repeats(&data, &sampler, &policy, &near).unwrap();
+        for (i, &r) in repeats.iter().enumerate() {
+            let now = sampler.frames(i).unwrap()[1];
+            // Steps 15.. are within 8.5 cm of step 23 (the latest current step of a window is
+            // 16: the chunk runs 7 steps past it, padded by at most 7).
+            assert_eq!(r, if now >= 15 { 3 } else { 1 }, "window {i}, step {now}");
+        }
+        assert!(repeats.contains(&3));
     }
 }

@@ -8,8 +8,8 @@ use obstadiff_core::policy::{ActionChunk, Policy};
 use obstadiff_policy::checkpoint::load_checkpoint;
 use obstadiff_policy::scheduler::PredictionType;
 use obstadiff_policy::{
-    ActionFrame, DiffusionPolicy, Error, InferenceWeights, PolicyConfig, TrainConfig, TrainingSet,
-    train,
+    ActionFrame, DiffusionPolicy, Error, InferenceWeights, PolicyConfig, SampleChoice, TrainConfig,
+    TrainingSet, train,
 };
 
 const LEN: usize = 24;
@@ -227,6 +227,60 @@ fn several_samples_per_plan_execute_one_of_them() {
         gaps.iter().any(|&g| g < 1e-5 * spread),
         "the chosen chunk is none of the draws: {gaps:?}"
     );
+}
+
+/// With the coherent choice the second re-plan executes, of the chunks its noise gives, the
+/// one whose positions continue the first re-plan's chunk best (its step `j` against the
+/// first chunk's `j + n_action_steps`); after `reset` the choice starts afresh.
+#[test]
+fn the_coherent_choice_continues_the_previous_chunk() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = tiny_policy();
+    let report = one_epoch(&policy, dir.path());
+    let h = DEMOS.history(0, policy.n_obs_steps);
+    let later = DEMOS.history(1, policy.n_obs_steps);
+    let coherent = PolicyConfig {
+        samples_per_plan: 4,
+        sample_choice: SampleChoice::Coherent,
+        ..policy.clone()
+    };
+    let medoid = PolicyConfig {
+        samples_per_plan: 4,
+        ..policy.clone()
+    };
+    let mut single = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
+    let mut p = DiffusionPolicy::load(&report.last_checkpoint, Some(&coherent)).unwrap();
+    let mut m = DiffusionPolicy::load(&report.last_checkpoint, Some(&medoid)).unwrap();
+    // The first re-plan has nothing to continue: the medoid.
+    let first = p.predict(&h).unwrap();
+    assert_eq!(first, m.predict(&h).unwrap());
+    single.predict_batch(&[&h, &h, &h, &h]).unwrap();
+    let drawn = single.predict_batch(&[&later; 4]).unwrap();
+    let shift = policy.n_action_steps;
+    let cost = |c: &ActionChunk| -> f64 {
+        (0..policy.horizon - shift)
+            .map(|j| {
+                c.poses[j]
+                    .position
+                    .metric_distance(&first.poses[j + shift].position)
+            })
+            .sum()
+    };
+    let best = drawn
+        .iter()
+        .min_by(|a, b| cost(a).total_cmp(&cost(b)))
+        .unwrap();
+    let second = p.predict(&later).unwrap();
+    assert!(
+        position_gap(&second, best) < 1e-6,
+        "not the most coherent draw: costs {:?}, chosen {}",
+        drawn.iter().map(cost).collect::<Vec<_>>(),
+        cost(&second)
+    );
+    // After a reset the next re-plan is the medoid again.
+    p.reset();
+    m.predict(&later).unwrap();
+    assert_eq!(p.predict(&later).unwrap(), m.predict(&later).unwrap());
 }
 
 /// The observed pose enters the network with `qw ≥ 0`, the sign the training set is

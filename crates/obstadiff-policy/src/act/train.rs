@@ -219,7 +219,7 @@ pub fn train_act<D: Demonstrations + ?Sized>(
         if stopped_early {
             break;
         }
-        let (mut rng, order) = epoch_order(train.seed, epoch, train_sampler.len());
+        let (mut rng, order) = epoch_order(train.seed, epoch, &vec![1; train_sampler.len()]);
         let mut meter =
             EpochMeter::start("act ", epoch, train.epochs, steps_per_epoch, train.progress);
         for chunk in order.chunks(train.batch_size) {
