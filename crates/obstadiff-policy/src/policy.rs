@@ -317,33 +317,19 @@ pub fn most_coherent(
     shift: usize,
 ) -> Vec<f32> {
     let len = horizon * POSE_DIM;
-    let position = |c: &[f32], j: usize| -> [f32; 3] {
-        let p = &c[j * POSE_DIM..];
-        [p[0], p[1], p[2]]
-    };
-    chunks
-        .chunks_exact(samples * len)
-        .zip(previous.chunks_exact(len))
-        .flat_map(|(run, prev)| {
-            let cost = |m: &[f32]| -> f64 {
-                (0..horizon.saturating_sub(shift))
-                    .map(|j| {
-                        let (a, b) = (position(m, j), position(prev, j + shift));
-                        (0..3)
-                            .map(|k| f64::from(a[k] - b[k]).powi(2))
-                            .sum::<f64>()
-                            .sqrt()
-                    })
-                    .sum()
-            };
-            run.chunks_exact(len)
-                .map(|m| (cost(m), m))
-                .min_by(|a, b| a.0.total_cmp(&b.0))
-                .map_or(&[][..], |(_, m)| m)
-                .iter()
-                .copied()
-        })
-        .collect()
+    fn position(c: &[f32], j: usize) -> &[f32] {
+        &c[j * POSE_DIM..][..3]
+    }
+    // Only the runs that have a previous chunk.
+    let runs = &chunks[..chunks
+        .len()
+        .min(previous.len() / len.max(1) * samples * len)];
+    cheapest_per_run(runs, samples, len, |r, _, m| {
+        let prev = &previous[r * len..][..len];
+        (0..horizon.saturating_sub(shift))
+            .map(|j| euclidean(position(m, j), position(prev, j + shift)))
+            .sum()
+    })
 }
 
 /// Of each run of `samples` consecutive chunks (`len` values each), the medoid: the chunk
@@ -354,27 +340,40 @@ pub fn medoids(chunks: &[f32], samples: usize, len: usize) -> Vec<f32> {
     if samples <= 1 {
         return chunks.to_vec();
     }
-    let distance = |a: &[f32], b: &[f32]| -> f64 {
-        a.iter()
-            .zip(b)
-            .map(|(&p, &q)| f64::from(p - q).powi(2))
-            .sum::<f64>()
-            .sqrt()
-    };
+    cheapest_per_run(chunks, samples, len, |_, run, m| {
+        run.chunks_exact(len).map(|b| euclidean(m, b)).sum()
+    })
+}
+
+/// Of each run of `samples` consecutive chunks (`len` values each), the member with the
+/// lowest `cost(run index, run, member)`, the first such on ties; the runs one after the
+/// other.
+fn cheapest_per_run(
+    chunks: &[f32],
+    samples: usize,
+    len: usize,
+    cost: impl Fn(usize, &[f32], &[f32]) -> f64,
+) -> Vec<f32> {
     chunks
         .chunks_exact(samples * len)
-        .flat_map(|run| {
-            let members: Vec<&[f32]> = run.chunks_exact(len).collect();
-            let total = |a: &[f32]| members.iter().map(|b| distance(a, b)).sum::<f64>();
-            members
-                .iter()
-                .map(|&m| (total(m), m))
+        .enumerate()
+        .flat_map(|(r, run)| {
+            run.chunks_exact(len)
+                .map(|m| (cost(r, run, m), m))
                 .min_by(|a, b| a.0.total_cmp(&b.0))
                 .map_or(&[][..], |(_, m)| m)
-                .iter()
-                .copied()
+                .to_vec()
         })
         .collect()
+}
+
+/// Euclidean distance between two equally long slices.
+fn euclidean(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(&p, &q)| f64::from(p - q).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// `rows` frames as tensors on `device`: `images` of `[channels, height, width]` each and
