@@ -4,6 +4,9 @@
 mod common;
 
 use common::{TwoDemos, device_turn, diffusion_overfit_schedule};
+use std::path::{Path, PathBuf};
+use std::sync::LazyLock;
+
 use obstadiff_core::policy::{ActionChunk, Policy};
 use obstadiff_policy::checkpoint::load_checkpoint;
 use obstadiff_policy::scheduler::PredictionType;
@@ -119,25 +122,33 @@ fn tiny_policy_overfits_two_demonstrations_in_the_end_effector_frame() {
     );
 }
 
-/// One epoch of `policy` on the two demonstrations, without validation, into `dir`.
-fn one_epoch(policy: &PolicyConfig, dir: &std::path::Path) -> obstadiff_policy::TrainReport {
-    let train_cfg = TrainConfig {
-        batch_size: 16,
-        epochs: 1,
-        val_ratio: 0.0,
-        progress: false,
-        ..TrainConfig::default()
-    };
-    train(&demos(), policy, &train_cfg, dir, false).unwrap()
+/// The last checkpoint of [`tiny_policy`] after one epoch on the two demonstrations,
+/// without validation: trained once per test run, since the tests only read it.
+fn one_epoch_checkpoint() -> &'static Path {
+    static CHECKPOINT: LazyLock<PathBuf> = LazyLock::new(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("training-one-epoch");
+        // A checkpoint of an earlier run (or another build) must not be resumed from.
+        let _ = std::fs::remove_dir_all(&dir);
+        let train_cfg = TrainConfig {
+            batch_size: 16,
+            epochs: 1,
+            val_ratio: 0.0,
+            progress: false,
+            ..TrainConfig::default()
+        };
+        train(&demos(), &tiny_policy(), &train_cfg, &dir, false)
+            .unwrap()
+            .last_checkpoint
+    });
+    &CHECKPOINT
 }
 
 #[test]
 fn checkpoint_round_trips_and_mismatch_is_named() {
-    let dir = tempfile::tempdir().unwrap();
     let policy = tiny_policy();
-    let report = one_epoch(&policy, dir.path());
-    let mut a = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
-    let mut b = DiffusionPolicy::load(&report.last_checkpoint, Some(&policy)).unwrap();
+    let checkpoint = one_epoch_checkpoint();
+    let mut a = DiffusionPolicy::load(checkpoint, None).unwrap();
+    let mut b = DiffusionPolicy::load(checkpoint, Some(&policy)).unwrap();
     let h = DEMOS.history(0, policy.n_obs_steps);
     assert_eq!(a.predict(&h).unwrap(), b.predict(&h).unwrap());
 
@@ -148,7 +159,7 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
         n_action_steps: 1,
         ..policy.clone()
     };
-    let mut c = DiffusionPolicy::load(&report.last_checkpoint, Some(&fewer)).unwrap();
+    let mut c = DiffusionPolicy::load(checkpoint, Some(&fewer)).unwrap();
     assert_eq!(c.config(), &fewer);
     a.set_inference_steps(fewer.num_inference_steps).unwrap();
     a.reseed(policy.seed);
@@ -160,7 +171,7 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
         inference_weights: InferenceWeights::F16,
         ..fewer.clone()
     };
-    let mut d = DiffusionPolicy::load(&report.last_checkpoint, Some(&half)).unwrap();
+    let mut d = DiffusionPolicy::load(checkpoint, Some(&half)).unwrap();
     assert_eq!(d.config(), &half);
     a.reseed(policy.seed);
     let full = a.predict(&h).unwrap();
@@ -177,12 +188,7 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
         down_dims: vec![32, 64],
         ..policy.clone()
     };
-    let err = load_checkpoint(
-        &report.last_checkpoint,
-        Some(&other),
-        &burn::tensor::Device::flex(),
-    )
-    .unwrap_err();
+    let err = load_checkpoint(checkpoint, Some(&other), &burn::tensor::Device::flex()).unwrap_err();
     assert!(matches!(err, Error::ConfigMismatch { .. }));
     let msg = err.to_string();
     assert!(
@@ -190,6 +196,7 @@ fn checkpoint_round_trips_and_mismatch_is_named() {
         "{msg}"
     );
 
+    let dir = tempfile::tempdir().unwrap();
     let garbage = dir.path().join("garbage.safetensors");
     std::fs::write(&garbage, b"not a checkpoint").unwrap();
     assert!(DiffusionPolicy::load(&garbage, None).is_err());
@@ -208,17 +215,16 @@ fn position_gap(x: &ActionChunk, y: &ActionChunk) -> f64 {
 /// gives one by one (their medoid), not a blend of them.
 #[test]
 fn several_samples_per_plan_execute_one_of_them() {
-    let dir = tempfile::tempdir().unwrap();
     let policy = tiny_policy();
-    let report = one_epoch(&policy, dir.path());
+    let checkpoint = one_epoch_checkpoint();
     let h = DEMOS.history(0, policy.n_obs_steps);
-    let mut single = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
+    let mut single = DiffusionPolicy::load(checkpoint, None).unwrap();
     let drawn = single.predict_batch(&[&h, &h, &h, &h]).unwrap();
     let four = PolicyConfig {
         samples_per_plan: 4,
         ..policy.clone()
     };
-    let mut medoid = DiffusionPolicy::load(&report.last_checkpoint, Some(&four)).unwrap();
+    let mut medoid = DiffusionPolicy::load(checkpoint, Some(&four)).unwrap();
     let chosen = medoid.predict(&h).unwrap();
     let gaps: Vec<f64> = drawn.iter().map(|d| position_gap(&chosen, d)).collect();
     let spread = position_gap(&drawn[0], &drawn[1]).max(position_gap(&drawn[0], &drawn[2]));
@@ -234,9 +240,8 @@ fn several_samples_per_plan_execute_one_of_them() {
 /// first chunk's `j + n_action_steps`); after `reset` the choice starts afresh.
 #[test]
 fn the_coherent_choice_continues_the_previous_chunk() {
-    let dir = tempfile::tempdir().unwrap();
     let policy = tiny_policy();
-    let report = one_epoch(&policy, dir.path());
+    let checkpoint = one_epoch_checkpoint();
     let h = DEMOS.history(0, policy.n_obs_steps);
     let later = DEMOS.history(1, policy.n_obs_steps);
     let coherent = PolicyConfig {
@@ -248,9 +253,9 @@ fn the_coherent_choice_continues_the_previous_chunk() {
         samples_per_plan: 4,
         ..policy.clone()
     };
-    let mut single = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
-    let mut p = DiffusionPolicy::load(&report.last_checkpoint, Some(&coherent)).unwrap();
-    let mut m = DiffusionPolicy::load(&report.last_checkpoint, Some(&medoid)).unwrap();
+    let mut single = DiffusionPolicy::load(checkpoint, None).unwrap();
+    let mut p = DiffusionPolicy::load(checkpoint, Some(&coherent)).unwrap();
+    let mut m = DiffusionPolicy::load(checkpoint, Some(&medoid)).unwrap();
     // The first re-plan has nothing to continue: the medoid.
     let first = p.predict(&h).unwrap();
     assert_eq!(first, m.predict(&h).unwrap());
@@ -287,10 +292,9 @@ fn the_coherent_choice_continues_the_previous_chunk() {
 /// written in (the simulator and a robot may report either sign of one rotation).
 #[test]
 fn the_observed_quaternion_sign_does_not_change_the_chunk() {
-    let dir = tempfile::tempdir().unwrap();
     let policy = tiny_policy();
-    let report = one_epoch(&policy, dir.path());
-    let mut p = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
+    let checkpoint = one_epoch_checkpoint();
+    let mut p = DiffusionPolicy::load(checkpoint, None).unwrap();
     let chunk = p.predict(&DEMOS.history(1, policy.n_obs_steps)).unwrap();
     p.reseed(policy.seed);
     let flipped = p
@@ -344,10 +348,7 @@ fn training_resumes_after_the_last_finished_epoch() {
 #[test]
 fn open_loop_report_counts_windows_and_measures_holding() {
     use obstadiff_policy::open_loop::open_loop_errors;
-    let dir = tempfile::tempdir().unwrap();
-    let policy = tiny_policy();
-    let report = one_epoch(&policy, dir.path());
-    let mut p = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
+    let mut p = DiffusionPolicy::load(one_epoch_checkpoint(), None).unwrap();
     let r = open_loop_errors(&mut p, &demos(), &[0, 1], 1, 8).unwrap();
     // LEN − 16 + 1 + 7 + 1 windows per episode.
     assert_eq!(
