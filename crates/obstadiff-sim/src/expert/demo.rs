@@ -77,6 +77,9 @@ pub struct DemoParams {
     /// undisturbed ones. 0 = none.
     pub disturbance_m: f64,
     pub disturbance_rad: f64,
+    /// Keep only executions that arrive with joints from which the interaction approach
+    /// is free (`arrived_with_free_approach`).
+    pub require_free_arrival: bool,
 }
 
 impl Default for DemoParams {
@@ -98,6 +101,7 @@ impl Default for DemoParams {
             perturb_rad: 0.04,
             disturbance_m: 0.0,
             disturbance_rad: 0.0,
+            require_free_arrival: true,
         }
     }
 }
@@ -486,7 +490,7 @@ fn drive(
             _ => return Ok(Err(Reject::Execution)),
         }
     }
-    if !arrived_with_free_approach(env)? {
+    if p.require_free_arrival && !arrived_with_free_approach(env)? {
         return Ok(Err(Reject::Execution));
     }
     Ok(Ok(obs))
@@ -601,12 +605,37 @@ pub fn alignment_demo(
     seed: u64,
     p: &DemoParams,
 ) -> Result<Demo, ExpertError> {
+    takeover_demo(sim, trial, b, seed, p, &[])
+}
+
+/// An alignment demonstration that starts where `prefix` (commands executed from home,
+/// not recorded) leaves the arm: the expert takes over from a state another controller
+/// reached (DAgger-style, Ross et al. 2011) and drives to `b`. Gives up when the prefix
+/// itself ends the episode.
+pub fn takeover_demo(
+    sim: &SimConfig,
+    trial: &Trial,
+    b: &Bottleneck,
+    seed: u64,
+    p: &DemoParams,
+    prefix: &[Pose],
+) -> Result<Demo, ExpertError> {
     let mut env = GreenhouseEnv::new(sim.clone())?;
     let mut failures = 0;
     for attempt in 0..p.max_attempts {
         let s = attempt_seed(seed, attempt);
         let mut rng = ChaCha8Rng::seed_from_u64(s);
-        let obs = env.reset(trial)?;
+        let mut obs = env.reset(trial)?;
+        for cmd in prefix {
+            let r = env.step(cmd)?;
+            if r.done {
+                return Err(ExpertError::GaveUp {
+                    trial: trial.id.to_string(),
+                    attempts: attempt,
+                });
+            }
+            obs = r.observation;
+        }
         let mut rec = Recorder::new(&env);
         if p.disturbance_m > 0.0 || p.disturbance_rad > 0.0 {
             rec.disturbance = Some(Disturbance::random(p, s));
@@ -789,10 +818,14 @@ mod tests {
         }
     }
 
-    /// Re-executes the stored actions in a fresh environment: no contact, no violation.
-    fn replay_is_clean(sim: &SimConfig, trial: &Trial, frames: &Frames) -> Pose {
+    /// Re-executes the stored actions in a fresh environment, after `prefix`: no contact,
+    /// no violation.
+    fn replay_is_clean(sim: &SimConfig, trial: &Trial, prefix: &[Pose], frames: &Frames) -> Pose {
         let mut env = GreenhouseEnv::new(sim.clone()).unwrap();
         let mut obs = env.reset(trial).unwrap();
+        for cmd in prefix {
+            obs = env.step(cmd).unwrap().observation;
+        }
         for (t, a) in frames.action.iter().enumerate() {
             let ee = Pose::from_vec7(&frames.ee_pose[t]).unwrap();
             // IK stops within its tolerance, so a last-bit difference in a command (the
@@ -882,11 +915,37 @@ mod tests {
                 );
             }
             // Commands keep the joints under the environment's limits, so a replay tracks.
-            replay_is_clean(&sim, trial, f);
+            replay_is_clean(&sim, trial, &[], f);
             // Same seed, same demonstration.
             let again = alignment_demo(&sim, trial, b, 11 + i as u64, &p).unwrap();
             assert_eq!(again.frames.action, f.action);
         }
+    }
+
+    #[test]
+    fn a_takeover_demo_starts_where_the_prefix_leaves_the_arm() {
+        let sim = tiny();
+        let p = DemoParams::default();
+        let (trial, b) = scenes_with_bottleneck(1, sim.greenhouse_seed)[0];
+        let demo = alignment_demo(&sim, &trial, &b, 5, &p).unwrap();
+        let prefix: Vec<Pose> = demo.frames.action[..10]
+            .iter()
+            .map(|a| Pose::from_vec7(a).unwrap())
+            .collect();
+        let taken = takeover_demo(&sim, &trial, &b, 6, &p, &prefix).unwrap();
+        let f = &taken.frames;
+        // Commands executed as stored reproduce the demonstration's state after them.
+        let first = Pose::from_vec7(&f.ee_pose[0]).unwrap();
+        let there = Pose::from_vec7(&demo.frames.ee_pose[10]).unwrap();
+        assert!(
+            first.distance(&there) < 1e-6,
+            "{} m",
+            first.distance(&there)
+        );
+        let last = Pose::from_vec7(f.ee_pose.last().unwrap()).unwrap();
+        assert!(last.distance(&b.pose) <= p.goal_tolerance_m);
+        assert!(last.angle_to(&b.pose) <= p.goal_tolerance_rad);
+        replay_is_clean(&sim, &trial, &prefix, f);
     }
 
     /// Alignment demonstrations of the first `n` scenes with a bottleneck under two
