@@ -123,7 +123,11 @@ fn tiny_policy_overfits_two_demonstrations_in_the_end_effector_frame() {
 }
 
 /// The last checkpoint of [`tiny_policy`] after one epoch on the two demonstrations,
-/// without validation: trained once per test run, since the tests only read it.
+/// without validation: trained once per test run, since the tests only read it. Callers
+/// hold the device turn: building a model (to train or to load into) reseeds burn's
+/// process-global generator and draws from it, so a test that builds one unguarded can
+/// move the weights another test initialises (the overfit test's errors went from 0.088 /
+/// 0.076 alone to 0.104 / 0.087 beside the others, past its 0.1).
 fn one_epoch_checkpoint() -> &'static Path {
     static CHECKPOINT: LazyLock<PathBuf> = LazyLock::new(|| {
         let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("training-one-epoch");
@@ -145,6 +149,7 @@ fn one_epoch_checkpoint() -> &'static Path {
 
 #[test]
 fn checkpoint_round_trips_and_mismatch_is_named() {
+    let _turn = device_turn();
     let policy = tiny_policy();
     let checkpoint = one_epoch_checkpoint();
     let mut a = DiffusionPolicy::load(checkpoint, None).unwrap();
@@ -215,6 +220,7 @@ fn position_gap(x: &ActionChunk, y: &ActionChunk) -> f64 {
 /// gives one by one (their medoid), not a blend of them.
 #[test]
 fn several_samples_per_plan_execute_one_of_them() {
+    let _turn = device_turn();
     let policy = tiny_policy();
     let checkpoint = one_epoch_checkpoint();
     let h = DEMOS.history(0, policy.n_obs_steps);
@@ -240,6 +246,7 @@ fn several_samples_per_plan_execute_one_of_them() {
 /// first chunk's `j + n_action_steps`); after `reset` the choice starts afresh.
 #[test]
 fn the_coherent_choice_continues_the_previous_chunk() {
+    let _turn = device_turn();
     let policy = tiny_policy();
     let checkpoint = one_epoch_checkpoint();
     let h = DEMOS.history(0, policy.n_obs_steps);
@@ -292,6 +299,7 @@ fn the_coherent_choice_continues_the_previous_chunk() {
 /// written in (the simulator and a robot may report either sign of one rotation).
 #[test]
 fn the_observed_quaternion_sign_does_not_change_the_chunk() {
+    let _turn = device_turn();
     let policy = tiny_policy();
     let checkpoint = one_epoch_checkpoint();
     let mut p = DiffusionPolicy::load(checkpoint, None).unwrap();
@@ -305,6 +313,7 @@ fn the_observed_quaternion_sign_does_not_change_the_chunk() {
 
 #[test]
 fn training_resumes_after_the_last_finished_epoch() {
+    let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
     let policy = tiny_policy();
     let mut cfg = TrainConfig {
@@ -347,6 +356,7 @@ fn training_resumes_after_the_last_finished_epoch() {
 /// "hold the last observed pose" reference exactly (by hand: only x differs, by the ramp).
 #[test]
 fn open_loop_report_counts_windows_and_measures_holding() {
+    let _turn = device_turn();
     use obstadiff_policy::open_loop::open_loop_errors;
     let mut p = DiffusionPolicy::load(one_epoch_checkpoint(), None).unwrap();
     let r = open_loop_errors(&mut p, &demos(), &[0, 1], 1, 8).unwrap();
