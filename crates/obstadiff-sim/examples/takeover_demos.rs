@@ -6,7 +6,7 @@
 //! the run's training dataset, with the demonstrator settings (plans per attempt,
 //! disturbance, clearance) its first episode was recorded with. `--any-arrival` keeps
 //! executions that arrive with joints from which the interaction approach is not free:
-//! from half of the policy's states that is every execution.
+//! from about a third of the policy's states (27–31 of 90) that is every execution.
 //!
 //! Run: `cargo run --release -p obstadiff-sim --example takeover_demos -- EVAL_DIR
 //! DATASET_DIR FRACTION SEED [--any-arrival]`

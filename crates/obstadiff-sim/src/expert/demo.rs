@@ -611,7 +611,8 @@ pub fn alignment_demo(
 /// An alignment demonstration that starts where `prefix` (commands executed from home,
 /// not recorded) leaves the arm: the expert takes over from a state another controller
 /// reached (DAgger-style, Ross et al. 2011) and drives to `b`. Gives up when the prefix
-/// itself ends the episode.
+/// itself ends the episode. The prefix is executed once; every attempt starts from a copy
+/// of the environment it leaves.
 pub fn takeover_demo(
     sim: &SimConfig,
     trial: &Trial,
@@ -620,22 +621,24 @@ pub fn takeover_demo(
     p: &DemoParams,
     prefix: &[Pose],
 ) -> Result<Demo, ExpertError> {
-    let mut env = GreenhouseEnv::new(sim.clone())?;
+    let mut start = GreenhouseEnv::new(sim.clone())?;
+    let mut start_obs = start.reset(trial)?;
+    for cmd in prefix {
+        let r = start.step(cmd)?;
+        if r.done {
+            return Err(ExpertError::GaveUp {
+                trial: trial.id.to_string(),
+                attempts: 0,
+            });
+        }
+        start_obs = r.observation;
+    }
     let mut failures = 0;
     for attempt in 0..p.max_attempts {
         let s = attempt_seed(seed, attempt);
         let mut rng = ChaCha8Rng::seed_from_u64(s);
-        let mut obs = env.reset(trial)?;
-        for cmd in prefix {
-            let r = env.step(cmd)?;
-            if r.done {
-                return Err(ExpertError::GaveUp {
-                    trial: trial.id.to_string(),
-                    attempts: attempt,
-                });
-            }
-            obs = r.observation;
-        }
+        let mut env = start.clone();
+        let obs = start_obs.clone();
         let mut rec = Recorder::new(&env);
         if p.disturbance_m > 0.0 || p.disturbance_rad > 0.0 {
             rec.disturbance = Some(Disturbance::random(p, s));
