@@ -51,6 +51,7 @@ fn episode(salt: u32) -> Frames {
             seg: &seg,
             target_box: Some(bbox),
             ee_pose: Pose::from_position(0.4 + 0.001 * f64::from(i), 0.0, 0.3),
+            joints: &[],
             action: Pose::from_position(0.401 + 0.001 * f64::from(i), 0.0, 0.3),
         })
         .expect("frames of the bench resolution");
@@ -69,6 +70,7 @@ fn header() -> DatasetHeader {
         seed: 0,
         preset: "bench".into(),
         resolution: RES,
+        joint_dim: 0,
     }
 }
 

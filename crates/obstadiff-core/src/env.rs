@@ -103,6 +103,9 @@ pub struct Observation {
     pub target_box: Option<BBox>,
     /// Measured end-effector pose.
     pub ee_pose: Pose,
+    /// Measured joint positions, radians, in the arm's joint order; empty where the
+    /// environment does not report them.
+    pub joints: Vec<f64>,
     /// Seconds since the episode started.
     pub time: f64,
 }

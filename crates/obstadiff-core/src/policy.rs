@@ -19,6 +19,9 @@ pub struct PolicyFrame {
     pub tob: Tob,
     /// Measured end-effector pose.
     pub ee_pose: Pose,
+    /// Measured joint positions (radians; empty where not measured). Only a policy trained
+    /// with `observed_joints > 0` reads them.
+    pub joints: Vec<f64>,
 }
 
 /// The last `T_o` frames, oldest first.
@@ -121,6 +124,7 @@ mod tests {
                 data: vec![1.0, 0.0, 0.0, 0.0],
             },
             ee_pose: Pose::from_position(x, 0.0, 0.0),
+            joints: Vec::new(),
         }
     }
 

@@ -228,6 +228,7 @@ fn main() {
     let normalizer = Normalizer {
         action: identity.clone(),
         ee_pose: identity,
+        joints: None,
     };
     let mut policy = DiffusionPolicy::new(eval, config.clone(), normalizer, plain).unwrap();
     for steps in [10, 100] {

@@ -305,6 +305,7 @@ mod tests {
             normalizer: Normalizer {
                 action: m.clone(),
                 ee_pose: m,
+                joints: None,
             },
         };
         let bytes = checkpoint_bytes(&model, &meta).unwrap();

@@ -71,6 +71,11 @@ pub struct PolicyConfig {
     /// (half the bytes a denoising step reads; see [`InferenceWeights`]). Not a property of
     /// the checkpoint: a policy can be loaded either way.
     pub inference_weights: InferenceWeights,
+    /// Joint positions appended to the observed end-effector pose per step (0: the paper's
+    /// 7-D pose only). The low-dimensional robot state of LeRobot's `observation.state`;
+    /// for a redundant arm it tells the policy where the elbow is, which the tool pose
+    /// does not. Needs a dataset that recorded them.
+    pub observed_joints: usize,
     /// Seed of the weight initialisation and of the sampling noise.
     pub seed: u64,
 }
@@ -126,6 +131,7 @@ impl Default for PolicyConfig {
             prediction_type: PredictionType::Epsilon,
             action_frame: ActionFrame::Base,
             inference_weights: InferenceWeights::F32,
+            observed_joints: 0,
             seed: 0,
         }
     }
@@ -153,12 +159,19 @@ impl PolicyConfig {
     }
 
     /// Per-step condition width: structured, 2·mask + 2·depth keypoint coordinates + the
-    /// 7-D pose (103); ResNet-18, the 512-D pooled feature + the pose (519).
+    /// 7-D pose (103); ResNet-18, the 512-D pooled feature + the pose (519); each plus
+    /// `observed_joints`.
     pub fn obs_feature_dim(&self) -> usize {
-        match self.encoder {
+        let image_and_pose = match self.encoder {
             EncoderKind::Structured => 2 * self.mask_channels + 2 * self.depth_channels + POSE_DIM,
             EncoderKind::Resnet18 => DpResnetEncoder::out_dim(self.resnet_config()),
-        }
+        };
+        image_and_pose + self.observed_joints
+    }
+
+    /// Low-dimensional values per observed frame: the pose and the observed joints.
+    pub fn state_dim(&self) -> usize {
+        POSE_DIM + self.observed_joints
     }
 
     /// Global condition width `T_o · D` (206 structured, 1038 ResNet-18).

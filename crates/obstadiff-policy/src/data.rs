@@ -36,6 +36,10 @@ pub struct TrainingSet {
     /// `n_frames × channels × height × width`, channel-major per frame, `round(255·v)`.
     images: Vec<u8>,
     ee_poses: Vec<[f32; POSE_DIM]>,
+    /// Joint positions per frame (0: none).
+    joint_dim: usize,
+    /// `n_frames × joint_dim`.
+    joints: Vec<f32>,
     actions: Vec<[f32; POSE_DIM]>,
     episode_ends: Vec<u64>,
 }
@@ -117,9 +121,31 @@ impl TrainingSet {
             width,
             images,
             ee_poses,
+            joint_dim: 0,
+            joints: Vec::new(),
             actions,
             episode_ends,
         })
+    }
+
+    /// The same frames with `joint_dim` joint positions each (`n_frames × joint_dim`
+    /// values, finite).
+    pub fn with_joints(mut self, joint_dim: usize, joints: Vec<f32>) -> Result<Self> {
+        if joints.len() != self.n_frames() * joint_dim {
+            return Err(Error::Data(format!(
+                "{} joint values for {} frames of {joint_dim}",
+                joints.len(),
+                self.n_frames()
+            )));
+        }
+        if joints.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Data(
+                "non-finite joint position in the training data".into(),
+            ));
+        }
+        self.joint_dim = joint_dim;
+        self.joints = joints;
+        Ok(self)
     }
 
     /// Image channels (4 for TOBs).
@@ -177,6 +203,16 @@ impl TrainingSet {
 
     pub fn ee_pose(&self, i: usize) -> &[f32; POSE_DIM] {
         &self.ee_poses[i]
+    }
+
+    /// Joint positions per frame (0 where the data have none).
+    pub fn joint_dim(&self) -> usize {
+        self.joint_dim
+    }
+
+    /// Frame `i`'s joint positions (empty without any).
+    pub fn joints(&self, i: usize) -> &[f32] {
+        &self.joints[i * self.joint_dim..(i + 1) * self.joint_dim]
     }
 
     pub fn action(&self, i: usize) -> &[f32; POSE_DIM] {

@@ -18,7 +18,8 @@ pub struct Batch {
     pub size: usize,
     /// `size · T_o` frames, `image_input.channels() × H × W` each (the TOB for ObstaDiff).
     pub tobs: Vec<f32>,
-    /// `size · T_o` rows of 7.
+    /// `size · T_o` rows of the state: the pose (7), then `observed_joints` joint
+    /// positions ([`crate::Normalizer::state`]).
     pub poses: Vec<f32>,
     /// Clean (normalised) actions `size × horizon × 7`.
     pub actions: Vec<f32>,
@@ -61,7 +62,7 @@ impl Batch {
         Batch {
             size,
             tobs: uniform(frames * pixels, 0.0),
-            poses: uniform(frames * POSE_DIM, -1.0),
+            poses: uniform(frames * policy.state_dim(), -1.0),
             actions: uniform(actions, -1.0),
             noisy_actions: uniform(actions, -1.0),
             noise: uniform(actions, -1.0),
@@ -120,13 +121,13 @@ impl DiffusionModel {
         );
         let n_actions = b * config.horizon * POSE_DIM;
         if batch.tobs.len() != b * t_o * c * h * w
-            || batch.poses.len() != b * t_o * POSE_DIM
+            || batch.poses.len() != b * t_o * config.state_dim()
             || [&batch.actions, &batch.noisy_actions, &batch.noise]
                 .iter()
                 .any(|a| a.len() != n_actions)
         {
             return Err(Error::Data(format!(
-                "batch of {b} holds {} image and {} pose values, expected {} frames of {c}×{h}×{w}",
+                "batch of {b} holds {} image and {} state values, expected {} frames of {c}×{h}×{w}",
                 batch.tobs.len(),
                 batch.poses.len(),
                 b * t_o
@@ -137,7 +138,7 @@ impl DiffusionModel {
             device,
         );
         let poses = Tensor::<2>::from_data(
-            TensorData::new(batch.poses.clone(), [b * t_o, POSE_DIM]),
+            TensorData::new(batch.poses.clone(), [b * t_o, config.state_dim()]),
             device,
         );
         let shape = [b, config.horizon, POSE_DIM];

@@ -1,5 +1,6 @@
 //! Per-dimension min–max normalisation to `[−1, 1]` (Diffusion Policy's "range" normaliser)
-//! for actions and the end-effector pose. A dimension whose range is below `1e-4` is only
+//! for actions, the end-effector pose and, where the policy observes them, the joint
+//! positions. A dimension whose range is below `1e-4` is only
 //! centred (scale 1, its minimum maps to 0) instead of being divided by ~0.
 //! Statistics come from the training split and are saved with the checkpoint.
 
@@ -91,15 +92,26 @@ impl MinMax {
 pub struct Normalizer {
     pub action: MinMax,
     pub ee_pose: MinMax,
+    /// Of the observed joint positions (`None`: the policy observes none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joints: Option<MinMax>,
 }
 
 impl Normalizer {
     pub fn validate(&self) -> Result<()> {
-        for (name, m) in [("action", &self.action), ("ee_pose", &self.ee_pose)] {
+        let joints = self.joints.iter().map(|m| ("joints", m, m.dim()));
+        for (name, m, want) in [
+            ("action", &self.action, POSE_DIM),
+            ("ee_pose", &self.ee_pose, POSE_DIM),
+        ]
+        .into_iter()
+        .chain(joints)
+        {
             let d = m.dim();
-            if d != POSE_DIM || m.min.len() != d || m.max.len() != d || m.offset.len() != d {
+            if d != want || m.min.len() != d || m.max.len() != d || m.offset.len() != d {
                 return Err(Error::Data(format!(
-                    "{name} normaliser must have {POSE_DIM} dimensions"
+                    "{name} normaliser must have {want} dimensions, not {}",
+                    m.min.len()
                 )));
             }
             if m.scale.iter().any(|s| !s.is_finite() || *s == 0.0) {
@@ -109,6 +121,40 @@ impl Normalizer {
             }
         }
         Ok(())
+    }
+}
+
+impl Normalizer {
+    /// Joint positions per frame this normaliser expects (0 without joints).
+    pub fn joint_dim(&self) -> usize {
+        self.joints.as_ref().map_or(0, MinMax::dim)
+    }
+
+    /// The normalised low-dimensional state of consecutive frames: each frame's pose (7 raw
+    /// values in `poses`) followed by its joint positions (`joint_dim` raw values in
+    /// `joints`).
+    pub fn state(&self, poses: &[f32], joints: &[f32]) -> Result<Vec<f32>> {
+        let j = self.joint_dim();
+        let frames = poses.len() / POSE_DIM;
+        if poses.len() != frames * POSE_DIM || joints.len() != frames * j {
+            return Err(Error::Data(format!(
+                "{} pose and {} joint values are not {frames} frames of {POSE_DIM} and {j}",
+                poses.len(),
+                joints.len()
+            )));
+        }
+        let mut pose = poses.to_vec();
+        self.ee_pose.normalize(&mut pose);
+        let Some(m) = &self.joints else {
+            return Ok(pose);
+        };
+        let mut joint = joints.to_vec();
+        m.normalize(&mut joint);
+        Ok(pose
+            .chunks_exact(POSE_DIM)
+            .zip(joint.chunks_exact(j))
+            .flat_map(|(p, q)| p.iter().chain(q).copied())
+            .collect())
     }
 }
 
@@ -127,5 +173,39 @@ mod tests {
         assert_eq!(x, vec![0.0, 5.0, 4.0, 5.0, 2.0, 5.0]);
         assert!(MinMax::fit(std::iter::empty(), 2).is_err());
         assert!(MinMax::fit([&[1.0f32][..]], 2).is_err());
+    }
+
+    #[test]
+    fn the_state_is_each_frames_pose_then_its_joints() {
+        let unit = |d: usize| MinMax {
+            min: vec![0.0; d],
+            max: vec![2.0; d],
+            scale: vec![1.0; d],
+            offset: vec![-1.0; d],
+        };
+        let mut n = Normalizer {
+            action: unit(POSE_DIM),
+            ee_pose: unit(POSE_DIM),
+            joints: None,
+        };
+        let poses: Vec<f32> = (0..14).map(|i| i as f32).collect();
+        let pose_only = n.state(&poses, &[]).unwrap();
+        assert_eq!(
+            pose_only,
+            (0..14).map(|i| i as f32 - 1.0).collect::<Vec<_>>()
+        );
+        n.joints = Some(MinMax {
+            scale: vec![10.0; 2],
+            offset: vec![0.0; 2],
+            ..unit(2)
+        });
+        n.validate().unwrap();
+        let state = n.state(&poses, &[0.1, 0.2, 0.3, 0.4]).unwrap();
+        assert_eq!(state.len(), 18);
+        assert_eq!(&state[..7], &pose_only[..7]);
+        assert_eq!(&state[7..9], &[1.0, 2.0]);
+        assert_eq!(&state[9..16], &pose_only[7..]);
+        assert_eq!(&state[16..], &[3.0, 4.0]);
+        assert!(n.state(&poses, &[0.1, 0.2]).is_err());
     }
 }

@@ -91,6 +91,13 @@ impl DiffusionPolicy {
             normalizer,
             device,
         } = net;
+        if normalizer.joint_dim() != config.observed_joints {
+            return Err(Error::Data(format!(
+                "the normaliser holds {} joint dimensions, the config observes {}",
+                normalizer.joint_dim(),
+                config.observed_joints
+            )));
+        }
         let schedule = NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?;
         let scheduler = Scheduler::new(
             schedule,
@@ -149,9 +156,10 @@ impl DiffusionPolicy {
     }
 
     /// Encodes `batch · T_o` frames: `tobs` (the `image_input` image, C×H×W each, `[0, 1]`)
-    /// and raw poses (7 each). The ResNet encoder sees the centre crop, as DP at evaluation.
-    pub fn condition(&self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Conditioning> {
-        self.condition_repeated(tobs, poses, batch, 1)
+    /// and raw states (`config.state_dim()` each: the pose's 7 values, then the observed
+    /// joint positions). The ResNet encoder sees the centre crop, as DP at evaluation.
+    pub fn condition(&self, tobs: &[f32], states: &[f32], batch: usize) -> Result<Conditioning> {
+        self.condition_repeated(tobs, states, batch, 1)
     }
 
     /// [`Self::condition`] with each sample's condition repeated `repeats` times in a row
@@ -159,18 +167,18 @@ impl DiffusionPolicy {
     fn condition_repeated(
         &self,
         tobs: &[f32],
-        poses: &[f32],
+        states: &[f32],
         batch: usize,
         repeats: usize,
     ) -> Result<Conditioning> {
         let c = &self.config;
-        let mut poses = poses.to_vec();
-        self.normalizer.ee_pose.normalize(&mut poses);
+        let (poses, joints) = split_states(states, c.state_dim());
+        let states = self.normalizer.state(&poses, &joints)?;
         let (tobs, poses) = frame_tensors(
             [c.image_input.channels(), c.obs_height, c.obs_width],
             tobs,
-            poses,
-            batch * c.n_obs_steps,
+            states,
+            [batch * c.n_obs_steps, c.state_dim()],
             &self.device,
         )?;
         let global: Vec<f32> = self
@@ -212,15 +220,17 @@ impl DiffusionPolicy {
         Ok(())
     }
 
-    /// A full re-plan: raw base-frame action values `batch × horizon × 7` (quaternions not
+    /// A full re-plan from raw states as [`Self::condition`] takes them: raw base-frame
+    /// action values `batch × horizon × 7` (quaternions not
     /// yet normalised in the `base` action frame; normalised by the conversion otherwise).
     /// With `samples_per_plan` = k > 1 it samples k chunks per history and keeps one, chosen
     /// by `sample_choice` (the coherent choice against the previous call's chunks, until
     /// [`Policy::reset`]).
-    pub fn plan(&mut self, tobs: &[f32], poses: &[f32], batch: usize) -> Result<Vec<f32>> {
+    pub fn plan(&mut self, tobs: &[f32], states: &[f32], batch: usize) -> Result<Vec<f32>> {
         let c = &self.config;
         let (samples, len) = (c.samples_per_plan, c.horizon * POSE_DIM);
-        let cond = self.condition_repeated(tobs, poses, batch, samples)?;
+        let cond = self.condition_repeated(tobs, states, batch, samples)?;
+        let (poses, _) = split_states(states, c.state_dim());
         let mut x = self.initial_noise(batch * samples);
         for index in 0..self.scheduler.timesteps.len() {
             self.denoise_step(&cond, &mut x, index)?;
@@ -250,10 +260,11 @@ impl DiffusionPolicy {
         Ok(x)
     }
 
+    /// The histories' images and raw states, as [`Self::plan`] takes them.
     fn gather(&self, histories: &[&ObsHistory]) -> Result<(Vec<f32>, Vec<f32>)> {
         let c = &self.config;
         let mut tobs = Vec::new();
-        let mut poses = Vec::new();
+        let mut states = Vec::new();
         for (i, h) in histories.iter().enumerate() {
             if !h.is_ready() || h.n_obs_steps() != c.n_obs_steps {
                 return Err(Error::Data(format!(
@@ -271,10 +282,21 @@ impl DiffusionPolicy {
                     })?;
                 // In the sign of the training set (`qw ≥ 0`): the other sign of the same rotation
                 // would be an input the network never saw.
-                poses.extend_from_slice(&f.ee_pose.canonical().to_vec7_f32());
+                states.extend_from_slice(&f.ee_pose.canonical().to_vec7_f32());
+                if c.observed_joints > 0 {
+                    if f.joints.len() != c.observed_joints {
+                        return Err(Error::Data(format!(
+                            "history {i}: the policy observes {} joint positions, the frame \
+                             holds {}",
+                            c.observed_joints,
+                            f.joints.len()
+                        )));
+                    }
+                    states.extend(f.joints.iter().map(|&q| q as f32));
+                }
             }
         }
-        Ok((tobs, poses))
+        Ok((tobs, states))
     }
 }
 
@@ -293,8 +315,8 @@ impl Policy for DiffusionPolicy {
         if histories.is_empty() {
             return Ok(Vec::new());
         }
-        let (tobs, poses) = self.gather(histories)?;
-        let actions = self.plan(&tobs, &poses, histories.len())?;
+        let (tobs, states) = self.gather(histories)?;
+        let actions = self.plan(&tobs, &states, histories.len())?;
         action_chunks(&actions, self.config.horizon)
     }
 
@@ -381,24 +403,37 @@ fn euclidean(a: &[f32], b: &[f32]) -> f64 {
 pub(crate) fn frame_tensors(
     [channels, height, width]: [usize; 3],
     images: &[f32],
-    poses: Vec<f32>,
-    rows: usize,
+    states: Vec<f32>,
+    [rows, state_dim]: [usize; 2],
     device: &Device,
 ) -> Result<(Tensor<4>, Tensor<2>)> {
     let frame = channels * height * width;
-    if rows == 0 || images.len() != rows * frame || poses.len() != rows * POSE_DIM {
+    if rows == 0 || images.len() != rows * frame || states.len() != rows * state_dim {
         return Err(Error::Data(format!(
-            "expected {rows} frames of {channels}×{height}×{width} and {rows} poses, got {} image values and {} pose values",
+            "expected {rows} frames of {channels}×{height}×{width} and {rows} states of {state_dim}, got {} image values and {} state values",
             images.len(),
-            poses.len()
+            states.len()
         )));
     }
     let images = Tensor::<4>::from_data(
         TensorData::new(images.to_vec(), [rows, channels, height, width]),
         device,
     );
-    let poses = Tensor::<2>::from_data(TensorData::new(poses, [rows, POSE_DIM]), device);
-    Ok((images, poses))
+    let states = Tensor::<2>::from_data(TensorData::new(states, [rows, state_dim]), device);
+    Ok((images, states))
+}
+
+/// Raw states of `state_dim` values each (pose first) split into the poses (7 each) and the
+/// rest (the joint positions); a trailing partial row is dropped (the normaliser then
+/// reports the count).
+fn split_states(states: &[f32], state_dim: usize) -> (Vec<f32>, Vec<f32>) {
+    if state_dim == POSE_DIM {
+        return (states.to_vec(), Vec::new());
+    }
+    let rows = states.chunks_exact(state_dim.max(1));
+    let poses = rows.clone().flat_map(|r| &r[..POSE_DIM]).copied().collect();
+    let joints = rows.flat_map(|r| &r[POSE_DIM..]).copied().collect();
+    (poses, joints)
 }
 
 /// Raw actions, `horizon × 7` per chunk, as pose chunks (quaternions re-normalised by

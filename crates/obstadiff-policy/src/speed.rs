@@ -81,21 +81,37 @@ pub fn synthetic_frames(
     (tobs, poses)
 }
 
-/// Normaliser mapping `[−1, 1]` to itself in every dimension.
-fn unit_normalizer() -> Result<Normalizer> {
-    let rows = [[-1.0f32; POSE_DIM], [1.0f32; POSE_DIM]];
-    let m = MinMax::fit(rows.iter().map(|r| &r[..]), POSE_DIM)?;
+/// Normaliser mapping `[−1, 1]` to itself in every dimension, with `joints` joint
+/// dimensions.
+fn unit_normalizer(joints: usize) -> Result<Normalizer> {
+    let unit = |d: usize| MinMax::fit([&vec![-1.0f32; d][..], &vec![1.0f32; d][..]], d);
     Ok(Normalizer {
-        action: m.clone(),
-        ee_pose: m,
+        action: unit(POSE_DIM)?,
+        ee_pose: unit(POSE_DIM)?,
+        joints: (joints > 0).then(|| unit(joints)).transpose()?,
     })
+}
+
+/// Raw states of synthetic `poses` (the pose, then `config.observed_joints` zero joint
+/// positions per frame).
+fn synthetic_states(config: &PolicyConfig, poses: &[[f32; POSE_DIM]]) -> Vec<f32> {
+    let zeros = std::iter::repeat_n(0.0, config.observed_joints);
+    poses
+        .iter()
+        .flat_map(|p| p.iter().copied().chain(zeros.clone()))
+        .collect()
 }
 
 /// A policy with freshly initialised weights, for timing.
 pub fn synthetic_policy(config: &PolicyConfig) -> Result<DiffusionPolicy> {
     let device = Device::flex();
     let model = DiffusionModel::new(config, &device)?;
-    DiffusionPolicy::new(model, config.clone(), unit_normalizer()?, device)
+    DiffusionPolicy::new(
+        model,
+        config.clone(),
+        unit_normalizer(config.observed_joints)?,
+        device,
+    )
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -115,7 +131,7 @@ pub fn measure(
     config.validate()?;
     let mut policy = synthetic_policy(config)?;
     let (tobs, poses) = synthetic_frames(config, config.n_obs_steps, 1);
-    let flat_poses: Vec<f32> = poses.iter().flatten().copied().collect();
+    let flat_poses = synthetic_states(config, &poses);
 
     let cond = policy.condition(&tobs, &flat_poses, 1)?;
     let mut x = policy.initial_noise(1);
@@ -179,6 +195,10 @@ impl TrainStepBench {
             poses.clone(),
             poses,
             vec![frames as u64],
+        )?
+        .with_joints(
+            config.observed_joints,
+            vec![0.0; frames * config.observed_joints],
         )?;
         let spec = SequenceSpec::diffusion_policy(
             config.horizon,
@@ -204,7 +224,7 @@ impl TrainStepBench {
             data,
             sampler,
             schedule: NoiseSchedule::squaredcos_cap_v2(config.num_train_timesteps)?,
-            normalizer: unit_normalizer()?,
+            normalizer: unit_normalizer(config.observed_joints)?,
             samples,
             rng: ChaCha8Rng::seed_from_u64(3),
             device,

@@ -112,9 +112,20 @@ pub fn fit_normalizer(
             .action_frame
             .express(&mut actions[start..], data.ee_pose(reference))?;
     }
+    let j = policy.observed_joints;
+    if j > 0 && data.joint_dim() != j {
+        return Err(Error::Data(format!(
+            "policy.observed_joints = {j}, but the training data hold {} joint positions per \
+             frame (a dataset collected before joints were recorded has none)",
+            data.joint_dim()
+        )));
+    }
     Ok(Normalizer {
         action: MinMax::fit(actions.chunks_exact(POSE_DIM), POSE_DIM)?,
         ee_pose: MinMax::fit(frames().map(|i| &data.ee_pose(i)[..]), POSE_DIM)?,
+        joints: (j > 0)
+            .then(|| MinMax::fit(frames().map(|i| data.joints(i)), j))
+            .transpose()?,
     })
 }
 
@@ -144,13 +155,15 @@ impl Batcher<'_> {
             tobs: Vec::with_capacity(
                 samples.len() * t_o * self.data.channels() * self.data.height() * self.data.width(),
             ),
-            poses: Vec::with_capacity(samples.len() * t_o * POSE_DIM),
+            poses: Vec::new(),
             actions: Vec::with_capacity(samples.len() * h * POSE_DIM),
             noisy_actions: Vec::with_capacity(samples.len() * h * POSE_DIM),
             noise: Vec::with_capacity(samples.len() * h * POSE_DIM),
             timesteps: Vec::with_capacity(samples.len()),
         };
         let max = self.shift_px as i64;
+        let mut poses = Vec::with_capacity(samples.len() * t_o * POSE_DIM);
+        let mut joints = Vec::with_capacity(samples.len() * t_o * self.normalizer.joint_dim());
         for &s in samples {
             let frames = sampler.frames(s).unwrap_or_default();
             // One shift for all frames of a window, so the motion between them is kept.
@@ -162,7 +175,10 @@ impl Batcher<'_> {
             };
             for &f in &frames[..t_o] {
                 self.data.append_image_shifted(f, shift, &mut batch.tobs);
-                batch.poses.extend_from_slice(self.data.ee_pose(f));
+                poses.extend_from_slice(self.data.ee_pose(f));
+                if self.normalizer.joints.is_some() {
+                    joints.extend_from_slice(self.data.joints(f));
+                }
             }
             let mut actions: Vec<f32> = frames.iter().flat_map(|&f| *self.data.action(f)).collect();
             self.policy
@@ -179,7 +195,7 @@ impl Batcher<'_> {
             batch.noise.extend(noise);
             batch.timesteps.push(k);
         }
-        self.normalizer.ee_pose.normalize(&mut batch.poses);
+        batch.poses = self.normalizer.state(&poses, &joints)?;
         Ok(batch)
     }
 }

@@ -183,6 +183,7 @@ fn image_inputs_select_and_resize_channels() {
         depth: DepthImage::new(12, 8),
         tob,
         ee_pose: Pose::from_position(0.0, 0.0, 0.0),
+        joints: Vec::new(),
     };
     let mut rgb = Vec::new();
     ImageInput::Rgb
@@ -411,6 +412,7 @@ fn dp_rgbd_trains_one_epoch_and_plans_from_frames() {
         depth: DepthImage::new(64, 48),
         tob,
         ee_pose: Pose::from_position(0.1, 0.0, 0.2),
+        joints: Vec::new(),
     });
     let chunks = planner.predict_batch(&[&history]).unwrap();
     assert_eq!(chunks.len(), 1);

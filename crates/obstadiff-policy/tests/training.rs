@@ -7,7 +7,7 @@ use common::{TwoDemos, device_turn, diffusion_overfit_schedule};
 use std::path::{Path, PathBuf};
 use std::sync::LazyLock;
 
-use obstadiff_core::policy::{ActionChunk, Policy};
+use obstadiff_core::policy::{ActionChunk, ObsHistory, Policy, PolicyFrame};
 use obstadiff_policy::checkpoint::load_checkpoint;
 use obstadiff_policy::scheduler::PredictionType;
 use obstadiff_policy::{
@@ -55,10 +55,19 @@ fn overfit_policy() -> PolicyConfig {
 /// the loss ratio (first / last epoch) and each episode's largest DDIM position error
 /// (EMA weights of the `last` checkpoint, from the episode's first frame).
 fn fit_two_demonstrations(policy: &PolicyConfig) -> (f64, [f32; 2]) {
+    fit_two_demonstrations_on(policy, &demos(), |ep| DEMOS.history(ep, policy.n_obs_steps))
+}
+
+/// [`fit_two_demonstrations`] on `data`, episode `ep` sampled from `history(ep)`.
+fn fit_two_demonstrations_on(
+    policy: &PolicyConfig,
+    data: &TrainingSet,
+    history: impl Fn(usize) -> ObsHistory,
+) -> (f64, [f32; 2]) {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
     let report = train(
-        &demos(),
+        data,
         policy,
         &diffusion_overfit_schedule(),
         dir.path(),
@@ -78,7 +87,7 @@ fn fit_two_demonstrations(policy: &PolicyConfig) -> (f64, [f32; 2]) {
     let losses: Vec<f64> = report.log.iter().map(|r| r.train_loss).collect();
     let mut p = DiffusionPolicy::load(&report.last_checkpoint, Some(policy)).unwrap();
     let errors = [0, 1].map(|ep| {
-        let chunk = p.predict(&DEMOS.history(ep, policy.n_obs_steps)).unwrap();
+        let chunk = p.predict(&history(ep)).unwrap();
         assert_eq!(chunk.poses.len(), policy.horizon);
         for pose in &chunk.poses {
             assert!((pose.rotation.quaternion().norm() - 1.0).abs() < 1e-9);
@@ -120,6 +129,88 @@ fn tiny_policy_overfits_two_demonstrations_in_the_end_effector_frame() {
         errors.iter().all(|&e| e < 0.1),
         "position errors {errors:?}"
     );
+}
+
+/// The two demonstrations seen through episode 0's images and poses, told apart only by
+/// two joint positions per frame: (−1, 0.3) in episode 0, (+1, 0.3) in episode 1.
+fn joint_only_demos() -> (TrainingSet, impl Fn(usize) -> ObsHistory) {
+    let joints = |ep: usize| vec![2.0 * ep as f64 - 1.0, 0.3];
+    let n = 2 * LEN;
+    let tobs: Vec<f32> = std::iter::repeat_n(DEMOS.tob(0), n).flatten().collect();
+    let poses: Vec<[f32; 7]> = (0..2)
+        .flat_map(|_| (0..LEN).map(|i| DEMOS.pose(0, i)))
+        .collect();
+    let actions = (0..2)
+        .flat_map(|ep| (0..LEN).map(move |i| DEMOS.action(ep, i)))
+        .collect();
+    let flat = (0..2)
+        .flat_map(|ep| std::iter::repeat_n(joints(ep), LEN).flatten())
+        .map(|q| q as f32)
+        .collect();
+    let data = TrainingSet::new(16, 16, tobs, poses, actions, vec![LEN as u64, n as u64])
+        .unwrap()
+        .with_joints(2, flat)
+        .unwrap();
+    let history = move |ep: usize| {
+        let mut h = ObsHistory::new(2).unwrap();
+        for f in DEMOS.history(0, 2).frames() {
+            h.push(PolicyFrame {
+                joints: joints(ep),
+                ..f.clone()
+            });
+        }
+        h
+    };
+    (data, history)
+}
+
+/// A policy that observes joint positions reads them: with the images and poses of the two
+/// demonstrations the same, it can follow each only through the joints. Every sampled
+/// position lies nearer its own demonstration than the other, which is 0.5 away in y
+/// alone: within 0.25. (This asks which demonstration is followed; the overfit tests' 0.1
+/// is their precision criterion. Measured: 0.113 / 0.110.)
+#[test]
+fn a_policy_observing_joints_tells_apart_what_only_the_joints_show() {
+    let policy = PolicyConfig {
+        observed_joints: 2,
+        ..overfit_policy()
+    };
+    let (data, history) = joint_only_demos();
+    let (ratio, errors) = fit_two_demonstrations_on(&policy, &data, &history);
+    assert!(ratio >= 10.0, "loss fell only {ratio}×");
+    assert!(
+        errors.iter().all(|&e| e < 0.25),
+        "position errors {errors:?}"
+    );
+
+    // Data without joints, or a history without them, are named errors.
+    let _turn = device_turn();
+    let dir = tempfile::tempdir().unwrap();
+    let err = train(
+        &demos(),
+        &policy,
+        &diffusion_overfit_schedule(),
+        dir.path(),
+        false,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("observed_joints = 2"), "{err}");
+    let tiny = PolicyConfig {
+        observed_joints: 2,
+        ..tiny_policy()
+    };
+    let one_epoch = TrainConfig {
+        epochs: 1,
+        ..diffusion_overfit_schedule()
+    };
+    let report = train(&data, &tiny, &one_epoch, dir.path(), false).unwrap();
+    let mut p = DiffusionPolicy::load(&report.last_checkpoint, None).unwrap();
+    let err = p.predict(&DEMOS.history(0, 2)).unwrap_err().to_string();
+    assert!(err.contains("observes 2 joint positions"), "{err}");
+    assert_eq!(p.normalizer().joint_dim(), 2);
+    // A checkpoint that observes joints does not load as one that does not.
+    assert!(DiffusionPolicy::load(&report.last_checkpoint, Some(&tiny_policy())).is_err());
 }
 
 /// The last checkpoint of [`tiny_policy`] after one epoch on the two demonstrations,

@@ -128,6 +128,7 @@ fn main() -> Res<()> {
             seed: m.seed,
             preset: m.preset.clone(),
             resolution: m.resolution,
+            joint_dim: m.joint_dim,
         },
     )?;
     let mut n = 0;

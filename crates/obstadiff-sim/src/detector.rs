@@ -256,6 +256,7 @@ mod tests {
             seg: Some(seg),
             target_box: None,
             ee_pose: Pose::IDENTITY,
+            joints: Vec::new(),
             time: 0.0,
         }
     }

@@ -194,6 +194,7 @@ pub fn observation(
         seg: Some(seg),
         target_box,
         ee_pose: arm.tip_pose(q),
+        joints: q.to_vec(),
         time,
     }
 }

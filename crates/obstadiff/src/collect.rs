@@ -369,6 +369,7 @@ pub fn collect(
             width: sim.image_width,
             height: sim.image_height,
         },
+        joint_dim: obstadiff_sim::arm::DOF as u32,
     };
     let mut writer = DatasetWriter::create_or_resume(out, header)?;
     let Plan {

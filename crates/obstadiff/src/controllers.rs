@@ -87,6 +87,7 @@ mod tests {
                 data: vec![1.0, 0.0, 0.0, 0.0],
             },
             ee_pose: Pose::IDENTITY,
+            joints: Vec::new(),
         });
         let chunk = c.predict(&h).unwrap();
         assert_eq!(chunk.poses.len(), 16);

@@ -344,6 +344,7 @@ impl Perception {
                 depth,
                 tob,
                 ee_pose: obs.ee_pose,
+                joints: obs.joints.clone(),
             },
         })
     }

@@ -48,6 +48,8 @@ pub fn training_set(
     let mut images = Vec::with_capacity(rows * input.channels() * h * w);
     let mut pixels = Vec::new();
     let (mut ee_poses, mut actions) = (Vec::with_capacity(rows), Vec::with_capacity(rows));
+    let joint_dim = dataset.manifest().joint_dim as usize;
+    let mut joints = Vec::with_capacity(rows * joint_dim);
     for group in (0..n).step_by(EPISODES_PER_READ) {
         let episodes = group..(group + EPISODES_PER_READ).min(n);
         let first_row = dataset.episode_rows(episodes.clone())?.start as usize;
@@ -64,6 +66,7 @@ pub fn training_set(
                     seg: Some(frames.seg_map(i)?),
                     target_box: frames.target_bbox(i)?,
                     ee_pose: frames.ee_pose(i)?,
+                    joints: frames.joints(i)?.to_vec(),
                     time: 0.0,
                 };
                 let dets = detector.detect(&obs)?;
@@ -74,17 +77,13 @@ pub fn training_set(
                 input.append_pixels(&perceived.frame, h, w, &mut pixels)?;
                 images.extend(pixels.iter().map(|&v| quantize(v)));
                 ee_poses.push(obs.ee_pose.canonical().to_vec7_f32());
+                joints.extend(obs.joints.iter().map(|&q| q as f32));
                 actions.push(frames.action(i)?.canonical().to_vec7_f32());
             }
         }
     }
-    Ok(TrainingSet::from_images(
-        input.channels(),
-        h,
-        w,
-        images,
-        ee_poses,
-        actions,
-        ends,
-    )?)
+    Ok(
+        TrainingSet::from_images(input.channels(), h, w, images, ee_poses, actions, ends)?
+            .with_joints(joint_dim, joints)?,
+    )
 }

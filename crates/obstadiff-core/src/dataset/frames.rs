@@ -19,6 +19,8 @@ pub struct Step<'a> {
     /// `None` where the target is not visible (stored as a NaN row).
     pub target_box: Option<BBox>,
     pub ee_pose: Pose,
+    /// Measured joint positions, as many as the buffer's `joint_dim` (none for 0).
+    pub joints: &'a [f64],
     /// The pose commanded for the next step.
     pub action: Pose,
 }
@@ -38,12 +40,21 @@ pub struct Frames {
     /// NaN row where the target is not visible.
     pub target_box: Vec<[f32; 4]>,
     pub ee_pose: Vec<[f64; 7]>,
+    /// Joint positions per step (0: not recorded).
+    pub joint_dim: usize,
+    /// `len · joint_dim`, radians.
+    pub joints: Vec<f64>,
     pub action: Vec<[f64; 7]>,
 }
 
 impl Frames {
-    /// No steps yet, images of `width × height`.
+    /// No steps yet, images of `width × height`, no joint positions.
     pub fn new(width: u32, height: u32) -> Self {
+        Self::with_joints(width, height, 0)
+    }
+
+    /// No steps yet, images of `width × height` and `joint_dim` joint positions per step.
+    pub fn with_joints(width: u32, height: u32, joint_dim: usize) -> Self {
         Self {
             width,
             height,
@@ -52,6 +63,8 @@ impl Frames {
             seg: Vec::new(),
             target_box: Vec::new(),
             ee_pose: Vec::new(),
+            joint_dim,
+            joints: Vec::new(),
             action: Vec::new(),
         }
     }
@@ -69,18 +82,27 @@ impl Frames {
         self.width as usize * self.height as usize
     }
 
-    /// Appends one step; every image must have this buffer's size.
+    /// Appends one step; every image must have this buffer's size, and the step as many
+    /// joint positions as the buffer records.
     pub fn push(&mut self, step: &Step<'_>) -> Result<()> {
         let size = (self.width, self.height);
         check_same_size("rgb", step.rgb.dimensions(), size)?;
         check_same_size("depth", step.depth.dimensions(), size)?;
         check_same_size("seg", step.seg.dimensions(), size)?;
+        if step.joints.len() != self.joint_dim {
+            return Err(Error::shape(
+                "step joint positions",
+                self.joint_dim,
+                step.joints.len(),
+            ));
+        }
         self.rgb.extend_from_slice(step.rgb.as_raw());
         self.depth.extend_from_slice(step.depth.as_raw());
         self.seg.extend_from_slice(step.seg.as_raw());
         self.target_box
             .push(step.target_box.map_or([f32::NAN; 4], |b| b.to_array()));
         self.ee_pose.push(step.ee_pose.to_vec7());
+        self.joints.extend_from_slice(step.joints);
         self.action.push(step.action.to_vec7());
         Ok(())
     }
@@ -94,6 +116,7 @@ impl Frames {
             ("depth", self.depth.len(), n * p),
             ("seg", self.seg.len(), n * p),
             ("target_box", self.target_box.len() * 4, n * 4),
+            ("joints", self.joints.len(), n * self.joint_dim),
             ("action", self.action.len() * 7, n * 7),
         ];
         for (what, got, expected) in lens {
@@ -108,18 +131,26 @@ impl Frames {
         Ok(())
     }
 
-    /// Appends all rows of `other` (same resolution).
+    /// Appends all rows of `other` (same resolution and joint count).
     pub fn extend(&mut self, other: &Frames) -> Result<()> {
         check_same_size(
             "frames",
             (other.width, other.height),
             (self.width, self.height),
         )?;
+        if other.joint_dim != self.joint_dim {
+            return Err(Error::shape(
+                "frames joint positions per step",
+                self.joint_dim,
+                other.joint_dim,
+            ));
+        }
         self.rgb.extend_from_slice(&other.rgb);
         self.depth.extend_from_slice(&other.depth);
         self.seg.extend_from_slice(&other.seg);
         self.target_box.extend_from_slice(&other.target_box);
         self.ee_pose.extend_from_slice(&other.ee_pose);
+        self.joints.extend_from_slice(&other.joints);
         self.action.extend_from_slice(&other.action);
         Ok(())
     }
@@ -178,6 +209,12 @@ impl Frames {
     pub fn ee_pose(&self, i: usize) -> Result<Pose> {
         self.row("ee_pose", i)?;
         Pose::from_vec7(&self.ee_pose[i])
+    }
+
+    /// The joint positions of step `i` (empty where none were recorded).
+    pub fn joints(&self, i: usize) -> Result<&[f64]> {
+        self.row("joints", i)?;
+        Ok(&self.joints[i * self.joint_dim..(i + 1) * self.joint_dim])
     }
 
     pub fn action(&self, i: usize) -> Result<Pose> {

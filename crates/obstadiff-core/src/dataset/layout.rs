@@ -21,13 +21,22 @@ pub(crate) const REPLAY: &str = "replay/";
 pub(crate) struct Part {
     /// Per-step columns in [`Key::ALL`] order.
     pub keys: Vec<Column>,
+    /// `data/joints`, where the dataset records joint positions.
+    pub joints: Option<Column>,
     pub episode_ends: Column,
     /// `g0` and `start_pose`, in the replay buffer only.
     pub library: Option<[Column; 2]>,
 }
 
-fn specs(prefix: &str, res: Resolution) -> (Vec<Spec>, Spec, Option<[Spec; 2]>) {
+/// Specs of the per-step keys, `episode_ends`, the library's columns and `data/joints`.
+type Specs = (Vec<Spec>, Spec, Option<[Spec; 2]>, Option<Spec>);
+
+fn specs(prefix: &str, res: Resolution, joint_dim: u32) -> Specs {
     let keys = Key::ALL.iter().map(|k| k.spec(prefix, res)).collect();
+    let joints = (joint_dim > 0).then(|| {
+        let path = format!("{prefix}data/joints");
+        Spec::other(&path, "float64", vec![u64::from(joint_dim)], 1024)
+    });
     let ends = Spec::other(&format!("{prefix}meta/episode_ends"), "int64", vec![], 1024);
     let library = (prefix == REPLAY).then(|| {
         [
@@ -35,22 +44,29 @@ fn specs(prefix: &str, res: Resolution) -> (Vec<Spec>, Spec, Option<[Spec; 2]>) 
             Spec::other(&format!("{prefix}start_pose"), "float64", vec![7], 1024),
         ]
     });
-    (keys, ends, library)
+    (keys, ends, library, joints)
 }
 
 impl Part {
     /// Creates the groups and empty arrays.
-    pub fn create(store: &Arc<Store>, root: &Path, prefix: &str, res: Resolution) -> Result<Self> {
+    pub fn create(
+        store: &Arc<Store>,
+        root: &Path,
+        prefix: &str,
+        res: Resolution,
+        joint_dim: u32,
+    ) -> Result<Self> {
         if !prefix.is_empty() {
             create_group(store, root, &format!("/{}", prefix.trim_end_matches('/')))?;
         }
         create_group(store, root, &format!("/{prefix}data"))?;
         create_group(store, root, &format!("/{prefix}meta"))?;
-        let (keys, ends, library) = specs(prefix, res);
+        let (keys, ends, library, joints) = specs(prefix, res, joint_dim);
         let keys = keys
             .into_iter()
             .map(|s| Column::create(store, root, s))
             .collect::<Result<Vec<_>>>()?;
+        let joints = joints.map(|s| Column::create(store, root, s)).transpose()?;
         let episode_ends = Column::create(store, root, ends)?;
         let library = match library {
             Some([g0, start]) => Some([
@@ -61,6 +77,7 @@ impl Part {
         };
         Ok(Self {
             keys,
+            joints,
             episode_ends,
             library,
         })
@@ -73,14 +90,18 @@ impl Part {
         root: &Path,
         prefix: &str,
         res: Resolution,
+        joint_dim: u32,
         episodes: u64,
         steps: u64,
     ) -> Result<(Self, Vec<u64>)> {
-        let (keys, ends, library) = specs(prefix, res);
+        let (keys, ends, library, joints) = specs(prefix, res, joint_dim);
         let keys = keys
             .into_iter()
             .map(|s| Column::open(store, root, s, steps))
             .collect::<Result<Vec<_>>>()?;
+        let joints = joints
+            .map(|s| Column::open(store, root, s, steps))
+            .transpose()?;
         let episode_ends = Column::open(store, root, ends, episodes)?;
         let library = match library {
             Some([g0, start]) => Some([
@@ -105,6 +126,7 @@ impl Part {
         Ok((
             Self {
                 keys,
+                joints,
                 episode_ends,
                 library,
             },
@@ -119,7 +141,7 @@ impl Part {
 
     /// Cuts every array back to the committed counts (drops an interrupted episode).
     pub fn truncate(&mut self, episodes: u64, steps: u64) -> Result<()> {
-        for c in &mut self.keys {
+        for c in self.keys.iter_mut().chain(&mut self.joints) {
             c.set_rows(steps)?;
         }
         self.episode_ends.set_rows(episodes)?;
@@ -146,18 +168,28 @@ impl Part {
                 Key::Action => column.append(&action)?,
             }
         }
+        if let Some(column) = &mut self.joints {
+            column.append(&frames.joints)?;
+        }
         Ok(())
     }
 
     /// Reads the rows `rows` of every per-step column.
     pub fn read_frames(&self, res: Resolution, rows: Range<u64>) -> Result<Frames> {
-        let mut f = Frames::new(res.width, res.height);
+        let joint_dim = self
+            .joints
+            .as_ref()
+            .map_or(0, |c| c.spec.row_shape[0] as usize);
+        let mut f = Frames::with_joints(res.width, res.height, joint_dim);
         f.rgb = self.column(Key::Rgb).read(rows.clone())?;
         f.depth = self.column(Key::Depth).read(rows.clone())?;
         f.seg = self.column(Key::Seg).read(rows.clone())?;
         f.target_box = rows4(self.column(Key::TargetBox).read(rows.clone())?);
         f.ee_pose = rows7(self.column(Key::EePose).read(rows.clone())?);
-        f.action = rows7(self.column(Key::Action).read(rows)?);
+        f.action = rows7(self.column(Key::Action).read(rows.clone())?);
+        if let Some(column) = &self.joints {
+            f.joints = column.read(rows)?;
+        }
         Ok(f)
     }
 }

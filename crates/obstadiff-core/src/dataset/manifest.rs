@@ -48,11 +48,19 @@ pub struct Manifest {
     pub seed: u64,
     pub preset: String,
     pub resolution: Resolution,
+    /// Joint positions recorded per step in `data/joints` (0, and the key absent from the
+    /// file: none recorded, as in every dataset written before 24 Dec 2026).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub joint_dim: u32,
     pub counts: Counts,
     /// Scene configuration of each alignment episode, as the collector describes it.
     pub scenes: Vec<serde_json::Value>,
     /// Scene configuration of each replay trajectory.
     pub replay_scenes: Vec<serde_json::Value>,
+}
+
+fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 impl Manifest {

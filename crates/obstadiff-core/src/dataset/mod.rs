@@ -18,7 +18,11 @@
 //! the target is not visible, `ee_pose` f64 (N,7) and `action` f64 (N,7) in core's
 //! `[x,y,z,qx,qy,qz,qw]` order, `action` being the pose commanded for the next step.
 //! Poses are stored in double precision because they feed pose algebra (relative replay)
-//! as well as the network; the policy casts to f32 itself.
+//! as well as the network; the policy casts to f32 itself. Where the manifest's `joint_dim`
+//! is above 0 (the simulator's collections since 24 Dec 2026: the Sawyer's 7 joints),
+//! `data/joints` and `replay/data/joints` hold the measured joint positions, f64 radians
+//! (N, joint_dim); without the key (every older dataset) there is no joints array, and the
+//! dataset reads as before.
 //!
 //! Every array is chunked along time only ([`Key::chunk_rows`]: 32 frames per image chunk,
 //! 1024 rows per low-dim chunk, as Diffusion Policy's defaults roughly do) and compressed

@@ -75,9 +75,17 @@ impl Dataset {
         let store = open_store(dir)?;
         let c = manifest.counts;
         let res = manifest.resolution;
-        let (data, episode_ends) = Part::open(&store, dir, MAIN, res, c.episodes, c.steps)?;
-        let (replay, replay_episode_ends) =
-            Part::open(&store, dir, REPLAY, res, c.replay_entries, c.replay_steps)?;
+        let j = manifest.joint_dim;
+        let (data, episode_ends) = Part::open(&store, dir, MAIN, res, j, c.episodes, c.steps)?;
+        let (replay, replay_episode_ends) = Part::open(
+            &store,
+            dir,
+            REPLAY,
+            res,
+            j,
+            c.replay_entries,
+            c.replay_steps,
+        )?;
         Ok(Self {
             root: dir.to_path_buf(),
             manifest,
@@ -136,7 +144,7 @@ impl Dataset {
             (&self.data, c.episodes, c.steps),
             (&self.replay, c.replay_entries, c.replay_steps),
         ] {
-            for col in &part.keys {
+            for col in part.keys.iter().chain(&part.joints) {
                 add(col, steps);
             }
             add(&part.episode_ends, episodes);

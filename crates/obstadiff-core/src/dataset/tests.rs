@@ -21,11 +21,15 @@ fn temp_dir(name: &str) -> PathBuf {
     dir
 }
 
+/// Joint positions per step of the sample datasets.
+const JOINTS: usize = 3;
+
 fn header() -> DatasetHeader {
     DatasetHeader {
         seed: 7,
         preset: "test".into(),
         resolution: RES,
+        joint_dim: JOINTS as u32,
     }
 }
 
@@ -40,9 +44,12 @@ fn pose(i: usize, salt: u8) -> Pose {
 /// no target box.
 fn frames(n: usize, salt: u8) -> Frames {
     let (w, h) = (RES.width, RES.height);
-    let mut f = Frames::new(w, h);
+    let mut f = Frames::with_joints(w, h, JOINTS);
     for i in 0..n {
         let k = i as u8;
+        let joints: Vec<f64> = (0..JOINTS)
+            .map(|j| 0.1 * i as f64 - 0.3 * j as f64 + f64::from(salt))
+            .collect();
         let rgb = RgbImage::from_fn(w, h, |x, y| {
             Rgb([
                 x as u8 ^ salt,
@@ -65,6 +72,7 @@ fn frames(n: usize, salt: u8) -> Frames {
             seg: &seg,
             target_box,
             ee_pose: pose(i, salt),
+            joints: &joints,
             action: pose(i + 1, salt),
         })
         .unwrap();
@@ -73,7 +81,7 @@ fn frames(n: usize, salt: u8) -> Frames {
 }
 
 fn concat(parts: &[&Frames]) -> Frames {
-    let mut all = Frames::new(RES.width, RES.height);
+    let mut all = Frames::with_joints(RES.width, RES.height, JOINTS);
     for p in parts {
         all.extend(p).unwrap();
     }
@@ -90,6 +98,7 @@ fn assert_frames_eq(a: &Frames, b: &Frames) {
         |f: &Frames| -> Vec<u32> { f.target_box.iter().flatten().map(|x| x.to_bits()).collect() };
     assert_eq!(bits(a), bits(b));
     assert_eq!(a.ee_pose, b.ee_pose);
+    assert_eq!((a.joint_dim, &a.joints), (b.joint_dim, &b.joints));
     assert_eq!(a.action, b.action);
 }
 
@@ -212,7 +221,67 @@ fn every_key_round_trips() {
     assert_eq!(rgb.dtype, "uint8");
     let g0a = arrays.iter().find(|a| a.path == "replay/g0").unwrap();
     assert_eq!(g0a.shape, vec![2, 3]);
-    assert_eq!(arrays.len(), 2 * 7 + 2);
+    let joints = arrays
+        .iter()
+        .find(|a| a.path == "replay/data/joints")
+        .unwrap();
+    assert_eq!(
+        (joints.shape.clone(), joints.dtype),
+        (vec![12, 3], "float64")
+    );
+    assert_eq!(arrays.len(), 2 * 8 + 2);
+    assert_eq!(buf.frames.joints(21).unwrap(), eps[1].joints(1).unwrap());
+    assert!(buf.frames.joints(33).is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_dataset_without_joint_positions_has_no_joints_array() {
+    let dir = temp_dir("no-joints");
+    let bare = DatasetHeader {
+        joint_dim: 0,
+        ..header()
+    };
+    let mut w = DatasetWriter::create_or_resume(&dir, bare).unwrap();
+    let with = frames(4, 1);
+    let mut f = Frames::new(RES.width, RES.height);
+    assert!(f.extend(&with).is_err());
+    for i in 0..with.len() {
+        let (rgb, depth, seg) = (
+            with.rgb_image(i).unwrap(),
+            with.depth_image(i).unwrap(),
+            with.seg_map(i).unwrap(),
+        );
+        let step = |joints| Step {
+            rgb: &rgb,
+            depth: &depth,
+            seg: &seg,
+            target_box: None,
+            ee_pose: with.ee_pose(i).unwrap(),
+            joints,
+            action: with.action(i).unwrap(),
+        };
+        assert!(f.push(&step(&[0.0])).is_err());
+        f.push(&step(&[])).unwrap();
+    }
+    // An episode with joints does not go into a dataset without them.
+    assert!(
+        w.append_episode(&with, json!(0), PlannerCounts::default())
+            .is_err()
+    );
+    w.append_episode(&f, json!(0), PlannerCounts::default())
+        .unwrap();
+    drop(w);
+    let manifest = std::fs::read_to_string(dir.join("manifest.json")).unwrap();
+    assert!(!manifest.contains("joint_dim"), "{manifest}");
+    assert!(!dir.join("data/joints").exists());
+    let ds = Dataset::open(&dir).unwrap();
+    assert_eq!(ds.manifest().joint_dim, 0);
+    let back = ds.load().unwrap().frames;
+    assert_eq!((back.joint_dim, back.joints.len()), (0, 0));
+    assert_eq!(back.joints(2).unwrap(), &[] as &[f64]);
+    // Nor can it be continued as one that records them.
+    assert!(DatasetWriter::create_or_resume(&dir, header()).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -524,6 +593,12 @@ fn python_check_fixture() {
                 samples.push(
                     json!({"array": format!("{prefix}data/target_box"), "index": [t, d],
                     "value": f.target_box[t][d]}),
+                );
+            }
+            for d in 0..JOINTS {
+                samples.push(
+                    json!({"array": format!("{prefix}data/joints"), "index": [t, d],
+                    "value": f.joints[t * JOINTS + d]}),
                 );
             }
             for d in 0..7 {

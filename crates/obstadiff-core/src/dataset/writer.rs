@@ -16,6 +16,8 @@ pub struct DatasetHeader {
     pub seed: u64,
     pub preset: String,
     pub resolution: Resolution,
+    /// Joint positions per step (0: none recorded).
+    pub joint_dim: u32,
 }
 
 /// Appends episodes to a dataset directory.
@@ -62,13 +64,14 @@ impl DatasetWriter {
         }
         let store = open_store(dir)?;
         create_group(&store, dir, "/")?;
-        let data = Part::create(&store, dir, MAIN, header.resolution)?;
-        let replay = Part::create(&store, dir, REPLAY, header.resolution)?;
+        let data = Part::create(&store, dir, MAIN, header.resolution, header.joint_dim)?;
+        let replay = Part::create(&store, dir, REPLAY, header.resolution, header.joint_dim)?;
         let manifest = Manifest {
             format_version: FORMAT_VERSION,
             seed: header.seed,
             preset: header.preset,
             resolution: header.resolution,
+            joint_dim: header.joint_dim,
             counts: Counts::default(),
             scenes: Vec::new(),
             replay_scenes: Vec::new(),
@@ -89,29 +92,40 @@ impl DatasetWriter {
             seed: manifest.seed,
             preset: manifest.preset.clone(),
             resolution: manifest.resolution,
+            joint_dim: manifest.joint_dim,
         };
         if found != header {
             return Err(Error::InvalidValue(format!(
-                "{} holds a dataset collected with seed {}, preset {:?} at {}×{}; \
-                 cannot continue it with seed {}, preset {:?} at {}×{}",
+                "{} holds a dataset collected with seed {}, preset {:?} at {}×{}, {} joint \
+                 positions per step; cannot continue it with seed {}, preset {:?} at {}×{}, {}",
                 dir.display(),
                 found.seed,
                 found.preset,
                 found.resolution.width,
                 found.resolution.height,
+                found.joint_dim,
                 header.seed,
                 header.preset,
                 header.resolution.width,
-                header.resolution.height
+                header.resolution.height,
+                header.joint_dim
             )));
         }
         remove_temporaries(dir)?;
         let store = open_store(dir)?;
         let c = manifest.counts;
         let res = manifest.resolution;
-        let (mut data, _) = Part::open(&store, dir, MAIN, res, c.episodes, c.steps)?;
-        let (mut replay, _) =
-            Part::open(&store, dir, REPLAY, res, c.replay_entries, c.replay_steps)?;
+        let j = manifest.joint_dim;
+        let (mut data, _) = Part::open(&store, dir, MAIN, res, j, c.episodes, c.steps)?;
+        let (mut replay, _) = Part::open(
+            &store,
+            dir,
+            REPLAY,
+            res,
+            j,
+            c.replay_entries,
+            c.replay_steps,
+        )?;
         data.truncate(c.episodes, c.steps)?;
         replay.truncate(c.replay_entries, c.replay_steps)?;
         Ok(Self {
@@ -197,7 +211,15 @@ impl DatasetWriter {
             "episode frames",
             (frames.width, frames.height),
             (r.width, r.height),
-        )
+        )?;
+        if frames.joint_dim != self.manifest.joint_dim as usize {
+            return Err(Error::shape(
+                "episode joint positions per step",
+                self.manifest.joint_dim,
+                frames.joint_dim,
+            ));
+        }
+        Ok(())
     }
 
     /// Writes the manifest last: the episode exists from this rename on.

@@ -10,6 +10,7 @@ use obstadiff_core::policy::{ActionChunk, ObsHistory, Policy};
 use super::config::ActConfig;
 use super::data::ActNormalizer;
 use super::model::ActModel;
+use crate::POSE_DIM;
 use crate::checkpoint::Trained;
 use crate::policy::{action_chunks, frame_tensors};
 use crate::{Error, Result};
@@ -53,7 +54,7 @@ impl ActPolicy {
             [c.image_input.channels(), c.obs_height, c.obs_width],
             images,
             poses,
-            batch,
+            [batch, POSE_DIM],
             &self.net.device,
         )?;
         let mut actions: Vec<f32> = self

@@ -156,6 +156,7 @@ impl TwoDemos {
                 data: self.tob(episode),
             },
             ee_pose: Pose::from_vec7_f32(&self.pose(episode, 0)).unwrap(),
+            joints: Vec::new(),
         });
         h
     }

@@ -159,7 +159,7 @@ impl Recorder {
     fn new(env: &GreenhouseEnv) -> Self {
         let c = env.config();
         Recorder {
-            frames: Frames::new(c.image_width, c.image_height),
+            frames: Frames::with_joints(c.image_width, c.image_height, DOF),
             disturbance: None,
         }
     }
@@ -172,6 +172,7 @@ impl Recorder {
             seg,
             target_box: obs.target_box,
             ee_pose: obs.ee_pose,
+            joints: &obs.joints,
             // One rotation, one sign: the quaternion nearest the observed one's.
             action: action.canonical_to(&obs.ee_pose),
         })?;

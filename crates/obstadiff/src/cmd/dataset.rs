@@ -320,6 +320,7 @@ mod tests {
                 seg: &seg,
                 target_box: (i > 0).then(|| BBox::new(0.0, 0.0, 2.0, 2.0)),
                 ee_pose: Pose::from_position(0.1 * i as f64, 0.0, 0.0),
+                joints: &[],
                 action: Pose::from_position(0.1 * (i + 1) as f64, 0.0, 0.0),
             })
             .unwrap();
@@ -339,6 +340,7 @@ mod tests {
                 width: 4,
                 height: 3,
             },
+            joint_dim: 0,
         };
         let mut w = DatasetWriter::create_or_resume(&dir, header).unwrap();
         w.append_episode(&episode(5), json!({}), PlannerCounts::default())

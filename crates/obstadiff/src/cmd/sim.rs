@@ -140,6 +140,7 @@ fn write_detections(
         seg: Some(seg.clone()),
         target_box: None,
         ee_pose: obstadiff_core::Pose::IDENTITY,
+        joints: Vec::new(),
         time: 0.0,
     };
     let dets = SimDetector::new(DetectorConfig::perfect(), false, 0)?.detect(&obs)?;

@@ -105,6 +105,7 @@ mod tests {
                 data: vec![1.0, 0.0, 0.0, 0.0],
             },
             ee_pose: at,
+            joints: Vec::new(),
         });
         h
     }

@@ -41,6 +41,7 @@ impl PointWorld {
             seg: None,
             target_box: Some(target_box),
             ee_pose: self.ee,
+            joints: Vec::new(),
             time: self.time,
         }
     }
