@@ -121,13 +121,14 @@ fn print_text(ds: &Dataset, data: &Stats, replay: &Stats) {
     let m = ds.manifest();
     let c = m.counts;
     println!(
-        "dataset {} (format {}, preset {}, seed {}, {}×{})",
+        "dataset {} (format {}, preset {}, seed {}, {}×{}, {} joint positions per step)",
         ds.root().display(),
         m.format_version,
         m.preset,
         m.seed,
         m.resolution.width,
-        m.resolution.height
+        m.resolution.height,
+        m.joint_dim
     );
     println!(
         "episodes {}, steps {} ({}); replay entries {}, steps {} ({}); planner failures {}, retries {}",
