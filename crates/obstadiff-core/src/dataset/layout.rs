@@ -7,7 +7,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use super::frames::Frames;
-use super::manifest::Resolution;
+use super::manifest::{Manifest, Resolution};
 use super::store::{Column, Key, Spec, Store, create_group};
 use crate::Result;
 use crate::sampler::check_episode_ends;
@@ -132,6 +132,28 @@ impl Part {
             },
             ends,
         ))
+    }
+
+    /// Opens the main and the replay buffer as `manifest` commits them, each with its
+    /// committed `episode_ends`.
+    pub fn open_both(
+        store: &Arc<Store>,
+        root: &Path,
+        manifest: &Manifest,
+    ) -> Result<[(Self, Vec<u64>); 2]> {
+        let (c, res, j) = (manifest.counts, manifest.resolution, manifest.joint_dim);
+        Ok([
+            Self::open(store, root, MAIN, res, j, c.episodes, c.steps)?,
+            Self::open(
+                store,
+                root,
+                REPLAY,
+                res,
+                j,
+                c.replay_entries,
+                c.replay_steps,
+            )?,
+        ])
     }
 
     pub fn column(&self, key: Key) -> &Column {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::frames::{Frames, ReplayBuffer, ReplayData, build_library};
-use super::layout::{MAIN, Part, REPLAY, rows7};
+use super::layout::{Part, rows7};
 use super::manifest::{MANIFEST_FILE, Manifest};
 use super::store::{Column, Key, open_store};
 use crate::pose::Pose;
@@ -73,19 +73,8 @@ impl Dataset {
         }
         let manifest = Manifest::load(dir)?;
         let store = open_store(dir)?;
-        let c = manifest.counts;
-        let res = manifest.resolution;
-        let j = manifest.joint_dim;
-        let (data, episode_ends) = Part::open(&store, dir, MAIN, res, j, c.episodes, c.steps)?;
-        let (replay, replay_episode_ends) = Part::open(
-            &store,
-            dir,
-            REPLAY,
-            res,
-            j,
-            c.replay_entries,
-            c.replay_steps,
-        )?;
+        let [(data, episode_ends), (replay, replay_episode_ends)] =
+            Part::open_both(&store, dir, &manifest)?;
         Ok(Self {
             root: dir.to_path_buf(),
             manifest,

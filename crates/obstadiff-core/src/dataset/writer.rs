@@ -114,18 +114,7 @@ impl DatasetWriter {
         remove_temporaries(dir)?;
         let store = open_store(dir)?;
         let c = manifest.counts;
-        let res = manifest.resolution;
-        let j = manifest.joint_dim;
-        let (mut data, _) = Part::open(&store, dir, MAIN, res, j, c.episodes, c.steps)?;
-        let (mut replay, _) = Part::open(
-            &store,
-            dir,
-            REPLAY,
-            res,
-            j,
-            c.replay_entries,
-            c.replay_steps,
-        )?;
+        let [(mut data, _), (mut replay, _)] = Part::open_both(&store, dir, &manifest)?;
         data.truncate(c.episodes, c.steps)?;
         replay.truncate(c.replay_entries, c.replay_steps)?;
         Ok(Self {
