@@ -19,7 +19,7 @@ pub struct Batch {
     /// `size · T_o` frames, `image_input.channels() × H × W` each (the TOB for ObstaDiff).
     pub tobs: Vec<f32>,
     /// `size · T_o` rows of the state: the pose (7), then `observed_joints` joint
-    /// positions ([`crate::Normalizer::state`]).
+    /// positions ([`crate::Normalizer::normalize_state`]).
     pub poses: Vec<f32>,
     /// Clean (normalised) actions `size × horizon × 7`.
     pub actions: Vec<f32>,

@@ -130,31 +130,25 @@ impl Normalizer {
         self.joints.as_ref().map_or(0, MinMax::dim)
     }
 
-    /// The normalised low-dimensional state of consecutive frames: each frame's pose (7 raw
-    /// values in `poses`) followed by its joint positions (`joint_dim` raw values in
-    /// `joints`).
-    pub fn state(&self, poses: &[f32], joints: &[f32]) -> Result<Vec<f32>> {
-        let j = self.joint_dim();
-        let frames = poses.len() / POSE_DIM;
-        if poses.len() != frames * POSE_DIM || joints.len() != frames * j {
+    /// Normalises, in place, the low-dimensional states of consecutive frames: each frame's
+    /// pose (7 values) followed by its joint positions (`joint_dim` values).
+    pub fn normalize_state(&self, states: &mut [f32]) -> Result<()> {
+        let d = POSE_DIM + self.joint_dim();
+        if !states.len().is_multiple_of(d) {
             return Err(Error::Data(format!(
-                "{} pose and {} joint values are not {frames} frames of {POSE_DIM} and {j}",
-                poses.len(),
-                joints.len()
+                "{} state values are not whole frames of {POSE_DIM} pose and {} joint values",
+                states.len(),
+                d - POSE_DIM
             )));
         }
-        let mut pose = poses.to_vec();
-        self.ee_pose.normalize(&mut pose);
-        let Some(m) = &self.joints else {
-            return Ok(pose);
-        };
-        let mut joint = joints.to_vec();
-        m.normalize(&mut joint);
-        Ok(pose
-            .chunks_exact(POSE_DIM)
-            .zip(joint.chunks_exact(j))
-            .flat_map(|(p, q)| p.iter().chain(q).copied())
-            .collect())
+        for row in states.chunks_exact_mut(d) {
+            let (pose, joints) = row.split_at_mut(POSE_DIM);
+            self.ee_pose.normalize(pose);
+            if let Some(m) = &self.joints {
+                m.normalize(joints);
+            }
+        }
+        Ok(())
     }
 }
 
@@ -189,7 +183,8 @@ mod tests {
             joints: None,
         };
         let poses: Vec<f32> = (0..14).map(|i| i as f32).collect();
-        let pose_only = n.state(&poses, &[]).unwrap();
+        let mut pose_only = poses.clone();
+        n.normalize_state(&mut pose_only).unwrap();
         assert_eq!(
             pose_only,
             (0..14).map(|i| i as f32 - 1.0).collect::<Vec<_>>()
@@ -200,12 +195,13 @@ mod tests {
             ..unit(2)
         });
         n.validate().unwrap();
-        let state = n.state(&poses, &[0.1, 0.2, 0.3, 0.4]).unwrap();
+        let mut state: Vec<f32> = [&poses[..7], &[0.1, 0.2], &poses[7..], &[0.3, 0.4]].concat();
+        n.normalize_state(&mut state).unwrap();
         assert_eq!(state.len(), 18);
         assert_eq!(&state[..7], &pose_only[..7]);
         assert_eq!(&state[7..9], &[1.0, 2.0]);
         assert_eq!(&state[9..16], &pose_only[7..]);
         assert_eq!(&state[16..], &[3.0, 4.0]);
-        assert!(n.state(&poses, &[0.1, 0.2]).is_err());
+        assert!(n.normalize_state(&mut poses.clone()).is_err());
     }
 }

@@ -172,8 +172,8 @@ impl DiffusionPolicy {
         repeats: usize,
     ) -> Result<Conditioning> {
         let c = &self.config;
-        let (poses, joints) = split_states(states, c.state_dim());
-        let states = self.normalizer.state(&poses, &joints)?;
+        let mut states = states.to_vec();
+        self.normalizer.normalize_state(&mut states)?;
         let (tobs, poses) = frame_tensors(
             [c.image_input.channels(), c.obs_height, c.obs_width],
             tobs,
@@ -230,7 +230,12 @@ impl DiffusionPolicy {
         let c = &self.config;
         let (samples, len) = (c.samples_per_plan, c.horizon * POSE_DIM);
         let cond = self.condition_repeated(tobs, states, batch, samples)?;
-        let (poses, _) = split_states(states, c.state_dim());
+        // The observed poses alone, for the action frame.
+        let poses: Vec<f32> = states
+            .chunks_exact(c.state_dim())
+            .flat_map(|s| &s[..POSE_DIM])
+            .copied()
+            .collect();
         let mut x = self.initial_noise(batch * samples);
         for index in 0..self.scheduler.timesteps.len() {
             self.denoise_step(&cond, &mut x, index)?;
@@ -421,19 +426,6 @@ pub(crate) fn frame_tensors(
     );
     let states = Tensor::<2>::from_data(TensorData::new(states, [rows, state_dim]), device);
     Ok((images, states))
-}
-
-/// Raw states of `state_dim` values each (pose first) split into the poses (7 each) and the
-/// rest (the joint positions); a trailing partial row is dropped (the normaliser then
-/// reports the count).
-fn split_states(states: &[f32], state_dim: usize) -> (Vec<f32>, Vec<f32>) {
-    if state_dim == POSE_DIM {
-        return (states.to_vec(), Vec::new());
-    }
-    let rows = states.chunks_exact(state_dim.max(1));
-    let poses = rows.clone().flat_map(|r| &r[..POSE_DIM]).copied().collect();
-    let joints = rows.flat_map(|r| &r[POSE_DIM..]).copied().collect();
-    (poses, joints)
 }
 
 /// Raw actions, `horizon × 7` per chunk, as pose chunks (quaternions re-normalised by

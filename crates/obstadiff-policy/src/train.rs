@@ -155,15 +155,13 @@ impl Batcher<'_> {
             tobs: Vec::with_capacity(
                 samples.len() * t_o * self.data.channels() * self.data.height() * self.data.width(),
             ),
-            poses: Vec::new(),
+            poses: Vec::with_capacity(samples.len() * t_o * self.policy.state_dim()),
             actions: Vec::with_capacity(samples.len() * h * POSE_DIM),
             noisy_actions: Vec::with_capacity(samples.len() * h * POSE_DIM),
             noise: Vec::with_capacity(samples.len() * h * POSE_DIM),
             timesteps: Vec::with_capacity(samples.len()),
         };
         let max = self.shift_px as i64;
-        let mut poses = Vec::with_capacity(samples.len() * t_o * POSE_DIM);
-        let mut joints = Vec::with_capacity(samples.len() * t_o * self.normalizer.joint_dim());
         for &s in samples {
             let frames = sampler.frames(s).unwrap_or_default();
             // One shift for all frames of a window, so the motion between them is kept.
@@ -175,9 +173,9 @@ impl Batcher<'_> {
             };
             for &f in &frames[..t_o] {
                 self.data.append_image_shifted(f, shift, &mut batch.tobs);
-                poses.extend_from_slice(self.data.ee_pose(f));
-                if self.normalizer.joints.is_some() {
-                    joints.extend_from_slice(self.data.joints(f));
+                batch.poses.extend_from_slice(self.data.ee_pose(f));
+                if self.policy.observed_joints > 0 {
+                    batch.poses.extend_from_slice(self.data.joints(f));
                 }
             }
             let mut actions: Vec<f32> = frames.iter().flat_map(|&f| *self.data.action(f)).collect();
@@ -195,7 +193,7 @@ impl Batcher<'_> {
             batch.noise.extend(noise);
             batch.timesteps.push(k);
         }
-        batch.poses = self.normalizer.state(&poses, &joints)?;
+        self.normalizer.normalize_state(&mut batch.poses)?;
         Ok(batch)
     }
 }
