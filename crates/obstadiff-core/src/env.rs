@@ -163,6 +163,15 @@ pub struct StepResult {
     pub min_clearance_m: Option<f64>,
 }
 
+/// What one control step commands.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Command {
+    /// A tool pose, reached through the environment's inverse kinematics.
+    Pose(Pose),
+    /// Joint positions in the arm's joint order, radians (a joint-space policy's action).
+    Joints(Vec<f64>),
+}
+
 /// A world the runtime can act in: a simulated greenhouse or a real robot.
 pub trait Environment {
     /// What names and rebuilds one episode (a simulated scene, a real-robot session).
@@ -174,6 +183,18 @@ pub trait Environment {
 
     /// Commands one end-effector pose for one control step.
     fn step(&mut self, action: &Pose) -> std::result::Result<StepResult, Self::Error>;
+
+    /// Commands joint positions for one control step; a command of the wrong length or
+    /// with a value that is not finite is an error.
+    fn step_joints(&mut self, joints: &[f64]) -> std::result::Result<StepResult, Self::Error>;
+
+    /// Runs one [`Command`].
+    fn command(&mut self, command: &Command) -> std::result::Result<StepResult, Self::Error> {
+        match command {
+            Command::Pose(pose) => self.step(pose),
+            Command::Joints(joints) => self.step_joints(joints),
+        }
+    }
 
     /// Control rate in Hz (10 in the paper's setup).
     fn control_rate_hz(&self) -> f64;

@@ -5,6 +5,7 @@
 
 use std::collections::VecDeque;
 
+use crate::env::Command;
 use crate::frame::{DepthImage, RgbImage};
 use crate::pose::Pose;
 use crate::tob::Tob;
@@ -77,11 +78,59 @@ impl ObsHistory {
     }
 }
 
-/// A predicted sequence of future end-effector poses (16 in the paper), starting at the
-/// current step; the runtime executes a slice of it.
-#[derive(Clone, Debug, PartialEq)]
+/// A predicted sequence of future actions (16 in the paper), starting at the current step;
+/// the runtime executes a slice of it. The paper's actions are end-effector poses; a
+/// policy acting in joint space fills `joints` instead, and exactly one of the two is
+/// non-empty.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct ActionChunk {
     pub poses: Vec<Pose>,
+    /// Joint positions, one row per step, radians.
+    pub joints: Vec<Vec<f64>>,
+}
+
+impl ActionChunk {
+    /// A chunk of tool poses.
+    pub fn of_poses(poses: Vec<Pose>) -> Self {
+        Self {
+            poses,
+            joints: Vec::new(),
+        }
+    }
+
+    /// A chunk of joint positions.
+    pub fn of_joints(joints: Vec<Vec<f64>>) -> Self {
+        Self {
+            poses: Vec::new(),
+            joints,
+        }
+    }
+
+    /// Steps in the chunk.
+    pub fn len(&self) -> usize {
+        self.poses.len().max(self.joints.len())
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The commands of the steps `range` (which must lie within the chunk).
+    pub fn commands(&self, range: std::ops::Range<usize>) -> Vec<Command> {
+        if self.joints.is_empty() {
+            self.poses[range]
+                .iter()
+                .copied()
+                .map(Command::Pose)
+                .collect()
+        } else {
+            self.joints[range]
+                .iter()
+                .cloned()
+                .map(Command::Joints)
+                .collect()
+        }
+    }
 }
 
 /// A learned alignment controller (ObstaDiff, DP, ACT, …).

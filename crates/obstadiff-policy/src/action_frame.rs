@@ -9,6 +9,15 @@
 //! composed from the observed pose inside it. Training converts each window's actions
 //! ([`ActionFrame::express`]); the policy converts the sampled chunk back
 //! ([`ActionFrame::to_base`]); normalisation statistics are those of the converted actions.
+//!
+//! Our addition, not the paper's: a policy may act in joint space, as LeRobot's arm
+//! policies do — `joints` (absolute joint positions of a 7-joint arm, so the action stays 7
+//! values wide) or `joint-offsets` (joint positions minus those of the latest observation,
+//! the joint-space counterpart of `end-effector`; it needs `observed_joints = 7`). The
+//! seven-joint arm reaches one tool pose with many elbow positions, and a tool command
+//! leaves the elbow to the robot's IK; a joint command chooses it. The training labels are
+//! joint positions then (the binary computes them from the demonstrations), and the
+//! sampled chunk is returned as [`ActionChunk::joints`](obstadiff_core::policy::ActionChunk).
 
 use obstadiff_core::pose::Pose;
 use serde::{Deserialize, Serialize};
@@ -24,6 +33,10 @@ pub enum ActionFrame {
     Base,
     /// Poses relative to the end-effector pose of the latest observation.
     EndEffector,
+    /// Absolute joint positions, radians.
+    Joints,
+    /// Joint positions relative to those of the latest observation, radians.
+    JointOffsets,
 }
 
 fn pose(v: &[f32], what: &str) -> Result<Pose> {
@@ -31,46 +44,81 @@ fn pose(v: &[f32], what: &str) -> Result<Pose> {
 }
 
 impl ActionFrame {
+    /// Whether the actions are joint positions rather than tool poses.
+    pub fn is_joint_space(self) -> bool {
+        matches!(self, ActionFrame::Joints | ActionFrame::JointOffsets)
+    }
+
     /// Rewrites base-frame `actions` (`n × 7`) in this frame, given the latest observed
-    /// end-effector pose `reference` (base frame). Quaternions come out with `qw ≥ 0`.
-    pub fn express(self, actions: &mut [f32], reference: &[f32]) -> Result<()> {
-        if self == ActionFrame::Base {
-            return Ok(());
+    /// end-effector pose `pose_ref` and joint positions `joints` (base frame). Quaternions
+    /// come out with `qw ≥ 0`.
+    pub fn express(self, actions: &mut [f32], pose_ref: &[f32], joints: &[f32]) -> Result<()> {
+        match self {
+            ActionFrame::Base | ActionFrame::Joints => Ok(()),
+            ActionFrame::EndEffector => {
+                let r = pose(pose_ref, "reference pose")?;
+                for a in actions.chunks_exact_mut(POSE_DIM) {
+                    let rel = pose(a, "action")?.relative_to(&r).canonical();
+                    a.copy_from_slice(&rel.to_vec7_f32());
+                }
+                Ok(())
+            }
+            ActionFrame::JointOffsets => {
+                let r = reference_joints(joints)?;
+                for a in actions.chunks_exact_mut(POSE_DIM) {
+                    for (v, q) in a.iter_mut().zip(r) {
+                        *v -= q;
+                    }
+                }
+                Ok(())
+            }
         }
-        let r = pose(reference, "reference pose")?;
-        for a in actions.chunks_exact_mut(POSE_DIM) {
-            let rel = pose(a, "action")?.relative_to(&r).canonical();
-            a.copy_from_slice(&rel.to_vec7_f32());
-        }
-        Ok(())
     }
 
     /// Rewrites `batch` chunks of sampled actions in this frame (`batch × horizon × 7`)
-    /// as base-frame poses; `poses` holds the `n_obs_steps` observed poses of each sample,
+    /// as base-frame poses or absolute joint positions; `states` holds the
+    /// `n_obs_steps` observed states (pose, then any joint positions) of each sample,
     /// oldest first, and the last of them is the reference. Sampled quaternions are
     /// normalised on the way.
     pub fn to_base(
         self,
         actions: &mut [f32],
-        poses: &[f32],
+        states: &[f32],
         batch: usize,
         n_obs_steps: usize,
     ) -> Result<()> {
-        if self == ActionFrame::Base {
+        if matches!(self, ActionFrame::Base | ActionFrame::Joints) {
             return Ok(());
         }
-        if batch == 0 || poses.len() != batch * n_obs_steps * POSE_DIM {
+        let frames = batch * n_obs_steps;
+        if frames == 0 || states.is_empty() || !states.len().is_multiple_of(frames) {
             return Err(Error::Data(format!(
-                "{} pose values for {batch} samples of {n_obs_steps} observations",
-                poses.len()
+                "{} state values for {batch} samples of {n_obs_steps} observations",
+                states.len()
+            )));
+        }
+        let state_dim = states.len() / frames;
+        if state_dim < POSE_DIM {
+            return Err(Error::Data(format!(
+                "states of {state_dim} values hold no {POSE_DIM}-value pose"
             )));
         }
         let per_sample = actions.len() / batch;
         for (chunk, obs) in actions
             .chunks_exact_mut(per_sample)
-            .zip(poses.chunks_exact(n_obs_steps * POSE_DIM))
+            .zip(states.chunks_exact(n_obs_steps * state_dim))
         {
-            let r = pose(&obs[(n_obs_steps - 1) * POSE_DIM..], "observed pose")?;
+            let latest = &obs[(n_obs_steps - 1) * state_dim..];
+            if self == ActionFrame::JointOffsets {
+                let r = reference_joints(&latest[POSE_DIM..])?;
+                for a in chunk.chunks_exact_mut(POSE_DIM) {
+                    for (v, q) in a.iter_mut().zip(r) {
+                        *v += q;
+                    }
+                }
+                continue;
+            }
+            let r = pose(&latest[..POSE_DIM], "observed pose")?;
             for a in chunk.chunks_exact_mut(POSE_DIM) {
                 let abs = r.compose(&pose(a, "sampled action")?);
                 a.copy_from_slice(&abs.to_vec7_f32());
@@ -78,6 +126,24 @@ impl ActionFrame {
         }
         Ok(())
     }
+}
+
+/// The latest observed joint positions of a `joint-offsets` policy: exactly one action's
+/// worth, all finite.
+fn reference_joints(joints: &[f32]) -> Result<&[f32]> {
+    if joints.len() != POSE_DIM {
+        return Err(Error::Data(format!(
+            "joint-offset actions need the {POSE_DIM} observed joint positions of the latest \
+             frame; it holds {}",
+            joints.len()
+        )));
+    }
+    if joints.iter().any(|v| !v.is_finite()) {
+        return Err(Error::Data(format!(
+            "observed joint positions {joints:?} are not finite"
+        )));
+    }
+    Ok(joints)
 }
 
 #[cfg(test)]
@@ -102,12 +168,12 @@ mod tests {
         .concat();
         let mut rel = actions.clone();
         ActionFrame::EndEffector
-            .express(&mut rel, &reference)
+            .express(&mut rel, &reference, &[])
             .unwrap();
         // The reference itself becomes the identity.
         let mut me = reference.to_vec();
         ActionFrame::EndEffector
-            .express(&mut me, &reference)
+            .express(&mut me, &reference, &[])
             .unwrap();
         for (v, want) in me.iter().zip([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]) {
             assert!((v - want).abs() < 1e-6, "{me:?}");
@@ -140,14 +206,14 @@ mod tests {
         let reference = pose7(0.4, -0.1, 0.2, 0.3, -0.6, 0.2, 0.7);
         let mut a = pose7(0.5, 0.0, 0.3, -0.2, 0.4, 0.9, 0.1).to_vec();
         let before = a.clone();
-        ActionFrame::Base.express(&mut a, &reference).unwrap();
+        ActionFrame::Base.express(&mut a, &reference, &[]).unwrap();
         ActionFrame::Base.to_base(&mut a, &[], 1, 2).unwrap();
         assert_eq!(a, before);
         let mut nan = a.clone();
         nan[0] = f32::NAN;
         assert!(
             ActionFrame::EndEffector
-                .express(&mut nan, &reference)
+                .express(&mut nan, &reference, &[])
                 .is_err()
         );
         assert!(
@@ -155,5 +221,48 @@ mod tests {
                 .to_base(&mut a, &reference, 1, 2)
                 .is_err()
         );
+    }
+
+    #[test]
+    fn joint_offsets_round_trip_and_need_the_observed_joints() {
+        let joints: Vec<f32> = vec![0.1, -0.4, 0.9, 1.2, -0.3, 0.5, 2.0];
+        let actions: Vec<f32> = [
+            joints.iter().map(|q| q + 0.01).collect::<Vec<_>>(),
+            joints.iter().map(|q| q - 0.2).collect(),
+        ]
+        .concat();
+        let mut rel = actions.clone();
+        let pose = pose7(0.4, -0.1, 0.2, 0.0, 0.0, 0.0, 1.0);
+        ActionFrame::JointOffsets
+            .express(&mut rel, &pose, &joints)
+            .unwrap();
+        assert!(rel[..7].iter().all(|v| (v - 0.01).abs() < 1e-6), "{rel:?}");
+        assert!(rel[7..].iter().all(|v| (v + 0.2).abs() < 1e-6), "{rel:?}");
+        // Two observed states of pose + joints; the latest one is the reference.
+        let states: Vec<f32> = [&pose[..], &[9.0; 7], &pose[..], &joints].concat();
+        let mut back = rel.clone();
+        ActionFrame::JointOffsets
+            .to_base(&mut back, &states, 1, 2)
+            .unwrap();
+        for (a, b) in actions.iter().zip(&back) {
+            assert!((a - b).abs() < 1e-6);
+        }
+        // Absolute joints are left alone; offsets without observed joints are an error.
+        let mut same = actions.clone();
+        ActionFrame::Joints.express(&mut same, &pose, &[]).unwrap();
+        ActionFrame::Joints.to_base(&mut same, &pose, 1, 1).unwrap();
+        assert_eq!(same, actions);
+        assert!(
+            ActionFrame::JointOffsets
+                .express(&mut same, &pose, &[])
+                .is_err()
+        );
+        let poses_only: Vec<f32> = [pose, pose].concat();
+        assert!(
+            ActionFrame::JointOffsets
+                .to_base(&mut same, &poses_only, 1, 2)
+                .is_err()
+        );
+        assert!(ActionFrame::Joints.is_joint_space() && !ActionFrame::EndEffector.is_joint_space());
     }
 }

@@ -61,8 +61,9 @@ pub struct PolicyConfig {
     pub samples_per_plan: usize,
     /// Which of several samples per re-plan is executed (see [`SampleChoice`]).
     pub sample_choice: SampleChoice,
-    /// Frame of the predicted poses: `base` (absolute, Diffusion Policy) or `end-effector`
-    /// (relative to the latest observed pose; see [`ActionFrame`]).
+    /// Frame of the predicted actions: `base` (absolute poses, Diffusion Policy),
+    /// `end-effector` (relative to the latest observed pose), or in joint space `joints` /
+    /// `joint-offsets` (see [`ActionFrame`]).
     pub action_frame: ActionFrame,
     /// What the U-Net predicts: `epsilon` (the paper, Diffusion Policy) or `sample` (the
     /// clean actions; see [`PredictionType`] for why a short run needs it).
@@ -259,6 +260,20 @@ impl PolicyConfig {
         }
         if self.samples_per_plan == 0 {
             return bad("samples_per_plan must be at least 1".into());
+        }
+        if self.action_frame.is_joint_space() && self.samples_per_plan > 1 {
+            return bad(format!(
+                "samples_per_plan = {} compares the samples' tool positions, which joint-space \
+                 actions (action_frame = {:?}) do not hold",
+                self.samples_per_plan, self.action_frame
+            ));
+        }
+        if self.action_frame == ActionFrame::JointOffsets && self.observed_joints != POSE_DIM {
+            return bad(format!(
+                "joint-offset actions are relative to the observed joint positions: they need \
+                 observed_joints = {POSE_DIM}, not {}",
+                self.observed_joints
+            ));
         }
         Ok(())
     }

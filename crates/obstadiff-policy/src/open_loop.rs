@@ -73,6 +73,13 @@ pub fn open_loop_errors(
     batch: usize,
 ) -> Result<OpenLoopReport> {
     let c = policy.config().clone();
+    if c.action_frame.is_joint_space() {
+        return Err(Error::Config(format!(
+            "open-loop errors are tool-pose errors (mm, degrees); this policy's actions are \
+             joint positions (action_frame = {:?})",
+            c.action_frame
+        )));
+    }
     let spec = SequenceSpec::diffusion_policy(c.horizon, c.n_obs_steps, c.n_action_steps);
     let sampler = SequenceSampler::new(data.episode_ends(), episodes, spec)?;
     let windows: Vec<usize> = (0..sampler.len()).step_by(stride.max(1)).collect();
@@ -89,6 +96,9 @@ pub fn open_loop_errors(
             for &i in &f[..c.n_obs_steps] {
                 data.append_image(i, &mut images);
                 poses.extend_from_slice(data.ee_pose(i));
+                if c.observed_joints > 0 {
+                    poses.extend_from_slice(data.joints(i));
+                }
             }
             frames.push(f);
         }

@@ -230,12 +230,6 @@ impl DiffusionPolicy {
         let c = &self.config;
         let (samples, len) = (c.samples_per_plan, c.horizon * POSE_DIM);
         let cond = self.condition_repeated(tobs, states, batch, samples)?;
-        // The observed poses alone, for the action frame.
-        let poses: Vec<f32> = states
-            .chunks_exact(c.state_dim())
-            .flat_map(|s| &s[..POSE_DIM])
-            .copied()
-            .collect();
         let mut x = self.initial_noise(batch * samples);
         for index in 0..self.scheduler.timesteps.len() {
             self.denoise_step(&cond, &mut x, index)?;
@@ -251,13 +245,13 @@ impl DiffusionPolicy {
         };
         let rows = if coherent { batch * samples } else { batch };
         self.normalizer.action.unnormalize(&mut x);
-        let frame = c.n_obs_steps * POSE_DIM;
-        let poses: Vec<f32> = poses
+        let frame = c.n_obs_steps * c.state_dim();
+        let states: Vec<f32> = states
             .chunks_exact(frame)
             .flat_map(|p| std::iter::repeat_n(p, rows / batch).flatten().copied())
             .collect();
         c.action_frame
-            .to_base(&mut x, &poses, rows, c.n_obs_steps)?;
+            .to_base(&mut x, &states, rows, c.n_obs_steps)?;
         if coherent {
             x = most_coherent(&x, &self.previous, samples, c.horizon, c.n_action_steps);
         }
@@ -322,6 +316,9 @@ impl Policy for DiffusionPolicy {
         }
         let (tobs, states) = self.gather(histories)?;
         let actions = self.plan(&tobs, &states, histories.len())?;
+        if self.config.action_frame.is_joint_space() {
+            return Ok(joint_chunks(&actions, self.config.horizon));
+        }
         action_chunks(&actions, self.config.horizon)
     }
 
@@ -438,7 +435,22 @@ pub(crate) fn action_chunks(actions: &[f32], horizon: usize) -> Result<Vec<Actio
                 .chunks(POSE_DIM)
                 .map(Pose::from_vec7_f32)
                 .collect::<std::result::Result<Vec<_>, _>>()?;
-            Ok(ActionChunk { poses })
+            Ok(ActionChunk::of_poses(poses))
+        })
+        .collect()
+}
+
+/// Raw joint-space actions, `horizon × 7` per chunk, as joint chunks.
+fn joint_chunks(actions: &[f32], horizon: usize) -> Vec<ActionChunk> {
+    actions
+        .chunks(horizon * POSE_DIM)
+        .map(|chunk| {
+            ActionChunk::of_joints(
+                chunk
+                    .chunks(POSE_DIM)
+                    .map(|q| q.iter().map(|&v| f64::from(v)).collect())
+                    .collect(),
+            )
         })
         .collect()
 }

@@ -108,9 +108,11 @@ pub fn fit_normalizer(
         };
         let start = actions.len();
         actions.extend(window.iter().flat_map(|&f| *data.action(f)));
-        policy
-            .action_frame
-            .express(&mut actions[start..], data.ee_pose(reference))?;
+        policy.action_frame.express(
+            &mut actions[start..],
+            data.ee_pose(reference),
+            data.joints(reference),
+        )?;
     }
     let j = policy.observed_joints;
     if j > 0 && data.joint_dim() != j {
@@ -179,9 +181,12 @@ impl Batcher<'_> {
                 }
             }
             let mut actions: Vec<f32> = frames.iter().flat_map(|&f| *self.data.action(f)).collect();
-            self.policy
-                .action_frame
-                .express(&mut actions, self.data.ee_pose(frames[t_o - 1]))?;
+            let f = frames[t_o - 1];
+            self.policy.action_frame.express(
+                &mut actions,
+                self.data.ee_pose(f),
+                self.data.joints(f),
+            )?;
             self.normalizer.action.normalize(&mut actions);
             let noise: Vec<f32> = (0..actions.len())
                 .map(|_| rng.sample(StandardNormal))

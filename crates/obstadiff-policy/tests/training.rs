@@ -7,6 +7,7 @@ use common::{TwoDemos, device_turn, diffusion_overfit_schedule};
 use std::path::{Path, PathBuf};
 use std::sync::LazyLock;
 
+use obstadiff_core::Pose;
 use obstadiff_core::policy::{ActionChunk, ObsHistory, Policy, PolicyFrame};
 use obstadiff_policy::checkpoint::load_checkpoint;
 use obstadiff_policy::scheduler::PredictionType;
@@ -88,7 +89,18 @@ fn fit_two_demonstrations_on(
     let mut p = DiffusionPolicy::load(&report.last_checkpoint, Some(policy)).unwrap();
     let errors = [0, 1].map(|ep| {
         let chunk = p.predict(&history(ep)).unwrap();
-        assert_eq!(chunk.poses.len(), policy.horizon);
+        assert_eq!(chunk.len(), policy.horizon);
+        if policy.action_frame.is_joint_space() {
+            // The demonstrations' "joints" are their pose values: compare the first three.
+            assert!(chunk.poses.is_empty());
+            let as_poses: Vec<Pose> = chunk
+                .joints
+                .iter()
+                .map(|q| Pose::from_vec7(q).unwrap())
+                .collect();
+            return DEMOS.worst_position_error(ep, &as_poses, policy.n_obs_steps - 1);
+        }
+        assert!(chunk.joints.is_empty());
         for pose in &chunk.poses {
             assert!((pose.rotation.quaternion().norm() - 1.0).abs() < 1e-9);
         }
@@ -128,6 +140,52 @@ fn tiny_policy_overfits_two_demonstrations_in_the_end_effector_frame() {
     assert!(
         errors.iter().all(|&e| e < 0.1),
         "position errors {errors:?}"
+    );
+}
+
+/// A policy acting in joint space relative to the observed joints: the demonstrations'
+/// seven "joint positions" are their pose values and the actions' are the demonstrated
+/// poses' values, so training subtracts the latest observed values, sampling adds them
+/// back, and the samples must land on the demonstrated values as the pose policies' do.
+#[test]
+fn tiny_policy_overfits_two_demonstrations_with_joint_offset_actions() {
+    let policy = PolicyConfig {
+        action_frame: ActionFrame::JointOffsets,
+        observed_joints: 7,
+        ..overfit_policy()
+    };
+    let data = demos();
+    let joints: Vec<f32> = (0..data.n_frames())
+        .flat_map(|i| *data.ee_pose(i))
+        .collect();
+    let data = data.with_joints(7, joints).unwrap();
+    let history = |ep: usize| {
+        let mut h = ObsHistory::new(2).unwrap();
+        for f in DEMOS.history(ep, 2).frames() {
+            h.push(PolicyFrame {
+                joints: f.ee_pose.canonical().to_vec7().to_vec(),
+                ..f.clone()
+            });
+        }
+        h
+    };
+    let (ratio, errors) = fit_two_demonstrations_on(&policy, &data, history);
+    assert!(ratio >= 10.0, "loss fell only {ratio}×");
+    assert!(
+        errors.iter().all(|&e| e < 0.1),
+        "position errors {errors:?}"
+    );
+    // Offsets from joints the policy does not observe are a configuration error.
+    let blind = PolicyConfig {
+        observed_joints: 0,
+        ..policy
+    };
+    assert!(
+        blind
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("observed_joints = 7")
     );
 }
 

@@ -66,6 +66,11 @@ impl GreenhouseEnv {
         &self.arm
     }
 
+    /// The settings of the IK that turns tool commands into joint goals.
+    pub fn ik_params(&self) -> &IkParams {
+        &self.ik
+    }
+
     pub fn intrinsics(&self) -> &Intrinsics {
         &self.intrinsics
     }
@@ -208,20 +213,52 @@ impl Environment for GreenhouseEnv {
     }
 
     fn step(&mut self, action: &Pose) -> Result<StepResult, SimError> {
+        let q = self.running()?.q;
+        match self.arm.ik(action, &q, &self.ik) {
+            Ok(goal) => self.step_to(&goal, Vec::new()),
+            Err(_) => self.step_to(&q, vec![Event::Unreachable]),
+        }
+    }
+
+    /// Moves towards the joint goal, clamped to the joint limits, without the IK.
+    fn step_joints(&mut self, joints: &[f64]) -> Result<StepResult, SimError> {
+        self.running()?;
+        let goal: Joints = joints.try_into().map_err(|_| {
+            SimError::JointCommand(format!(
+                "of {} values; the arm has {DOF} joints",
+                joints.len()
+            ))
+        })?;
+        if let Some(i) = goal.iter().position(|v| !v.is_finite()) {
+            return Err(SimError::JointCommand(format!(
+                "{joints:?}: joint {i} is not finite"
+            )));
+        }
+        let goal = std::array::from_fn(|i| goal[i].clamp(self.arm.lower[i], self.arm.upper[i]));
+        self.step_to(&goal, Vec::new())
+    }
+
+    fn control_rate_hz(&self) -> f64 {
+        self.config.control_rate_hz
+    }
+}
+
+impl GreenhouseEnv {
+    /// The running episode; an error before the first reset or after its end.
+    fn running(&self) -> Result<&Episode, SimError> {
         let ep = self.episode.as_ref().ok_or(SimError::NoEpisode)?;
         if ep.done {
             return Err(SimError::EpisodeOver(ep.trial));
         }
+        Ok(ep)
+    }
+
+    /// One control step towards the joint goal: the motion under the limits, its contacts
+    /// in joint-space substeps, and the step's events after `events`.
+    fn step_to(&mut self, goal: &Joints, mut events: Vec<Event>) -> Result<StepResult, SimError> {
+        let ep = self.running()?;
         let (q, qd) = (ep.q, ep.qd);
-        let mut events = Vec::new();
-        let goal = match self.arm.ik(action, &q, &self.ik) {
-            Ok(goal) => goal,
-            Err(_) => {
-                events.push(Event::Unreachable);
-                q
-            }
-        };
-        let (mut q_new, mut qd_new) = self.advance(&q, &qd, &goal);
+        let (mut q_new, mut qd_new) = self.advance(&q, &qd, goal);
 
         // Contacts along the motion, in joint-space substeps.
         let c = &self.config;
@@ -315,10 +352,6 @@ impl Environment for GreenhouseEnv {
             done,
             min_clearance_m: Some(min_clearance),
         })
-    }
-
-    fn control_rate_hz(&self) -> f64 {
-        self.config.control_rate_hz
     }
 }
 
@@ -473,6 +506,45 @@ mod tests {
             reason: Violation::Timeout
         }));
         assert!(matches!(env.step(&goal), Err(SimError::EpisodeOver(_))));
+    }
+
+    #[test]
+    fn joint_commands_move_the_joints_without_the_ik_and_bad_ones_are_errors() {
+        let mut env = GreenhouseEnv::new(small()).unwrap();
+        let trial = crate::trials::trial("olg:0".parse().unwrap(), 3).unwrap();
+        env.reset(&trial).unwrap();
+        let home = env.joints().unwrap();
+        // The elbow alone: a motion of the null space that a tool command could not ask for.
+        let mut goal = home;
+        goal[2] += 0.05;
+        let mut last = None;
+        for _ in 0..10 {
+            last = Some(env.step_joints(&goal).unwrap());
+        }
+        let q = env.joints().unwrap();
+        assert!(joint_gap(&q, &goal) < 1e-6, "{q:?} vs {goal:?}");
+        let reached = last.unwrap().observation;
+        assert_eq!(reached.joints, q.to_vec());
+        assert!(reached.ee_pose.distance(&env.arm().tip_pose(&goal)) < 1e-9);
+        // The same through `command`.
+        let r = env
+            .command(&obstadiff_core::env::Command::Joints(home.to_vec()))
+            .unwrap();
+        assert!(
+            joint_gap(&env.joints().unwrap(), &q) > 1e-3,
+            "{:?}",
+            r.events
+        );
+        for bad in [vec![0.0; DOF - 1], {
+            let mut v = home.to_vec();
+            v[4] = f64::NAN;
+            v
+        }] {
+            assert!(matches!(
+                env.step_joints(&bad),
+                Err(SimError::JointCommand(_))
+            ));
+        }
     }
 
     #[test]

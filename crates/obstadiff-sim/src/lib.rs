@@ -60,4 +60,6 @@ pub enum SimError {
     NoEpisode,
     #[error("episode {0} is over: call reset to start another")]
     EpisodeOver(TrialId),
+    #[error("joint command {0}")]
+    JointCommand(String),
 }

@@ -55,9 +55,9 @@ impl Policy for Straight {
             .map(|h| {
                 // Index `T_o − 1 = 1` is the current step's command: one step along.
                 let now = h.latest().ok_or(ControllerError::NoObservation)?.ee_pose;
-                Ok(ActionChunk {
-                    poses: (0..self.horizon).map(|i| self.along(&now, i)).collect(),
-                })
+                Ok(ActionChunk::of_poses(
+                    (0..self.horizon).map(|i| self.along(&now, i)).collect(),
+                ))
             })
             .collect()
     }

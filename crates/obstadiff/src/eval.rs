@@ -313,8 +313,11 @@ mod tests {
         fn predict_batch(&mut self, hs: &[&ObsHistory]) -> Result<Vec<ActionChunk>, Self::Error> {
             Ok(hs
                 .iter()
-                .map(|h| ActionChunk {
-                    poses: vec![h.latest().map(|f| f.ee_pose).unwrap_or_default(); 16],
+                .map(|h| {
+                    ActionChunk::of_poses(vec![
+                        h.latest().map(|f| f.ee_pose).unwrap_or_default();
+                        16
+                    ])
                 })
                 .collect())
         }

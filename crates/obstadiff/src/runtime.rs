@@ -7,7 +7,9 @@
 //! executes `n_action_steps` of it before re-planning (receding horizon). The executed
 //! slice is `chunk[T_o − 1 .. T_o − 1 + n_action_steps]`: the chunk is predicted for the
 //! window that starts at the oldest observation, so index `T_o − 1` is the current step
-//! (Diffusion Policy's convention). When the switch fires, the chosen replay entry is
+//! (Diffusion Policy's convention). A chunk of tool poses is executed through
+//! [`Environment::step`], one of joint positions (a joint-space policy) through
+//! [`Environment::step_joints`]. When the switch fires, the chosen replay entry is
 //! executed relative to the end-effector pose at that step and the policy is not asked
 //! again. The episode ends when the environment says so, when the replay is exhausted,
 //! or after `max_steps`.
@@ -16,7 +18,7 @@ use std::collections::VecDeque;
 use std::time::Instant;
 
 use obstadiff_core::detection::Detections;
-use obstadiff_core::env::{Detector, Environment, Event, Observation, Violation};
+use obstadiff_core::env::{Command, Detector, Environment, Event, Observation, Violation};
 use obstadiff_core::metrics::{TrialOutcome, smoothness_1e4};
 use obstadiff_core::policy::{ObsHistory, Policy, PolicyFrame};
 use obstadiff_core::switching::ReplayMode;
@@ -60,7 +62,11 @@ pub struct StepRecord {
     pub time: f64,
     pub stage: Stage,
     pub ee_pose: Pose,
+    /// The commanded tool pose; for a joint command, the pose the step reached.
     pub commanded: Pose,
+    /// The commanded joint positions, for a joint command.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub commanded_joints: Option<Vec<f64>>,
     pub target_state: Option<TargetState>,
     /// Pixel fractions of obstacle and target in the detector's index map.
     pub obstacle_fraction: f32,
@@ -162,7 +168,7 @@ pub enum RuntimeError {
     Policy(Box<dyn std::error::Error + Send + Sync>),
     #[error(transparent)]
     Core(#[from] obstadiff_core::Error),
-    #[error("policy returned a chunk of {got} poses; the runtime needs at least {need}")]
+    #[error("policy returned a chunk of {got} actions; the runtime needs at least {need}")]
     ShortChunk { got: usize, need: usize },
 }
 
@@ -204,7 +210,7 @@ impl<'a> Runtime<'a> {
         let mut obs = env
             .reset(trial)
             .map_err(|e| RuntimeError::Environment(Box::new(e)))?;
-        let mut queue: VecDeque<Pose> = VecDeque::new();
+        let mut queue: VecDeque<Command> = VecDeque::new();
         let mut stage = Stage::Align;
         let mut log = EpisodeLog {
             steps: Vec::new(),
@@ -228,7 +234,12 @@ impl<'a> Runtime<'a> {
                 && p.switching
                 && let Some(i) = switch.step(g.as_ref())
             {
-                queue = self.library.replay(i, &obs.ee_pose, p.replay_mode)?.into();
+                queue = self
+                    .library
+                    .replay(i, &obs.ee_pose, p.replay_mode)?
+                    .into_iter()
+                    .map(Command::Pose)
+                    .collect();
                 stage = Stage::Replay;
                 switched_to = Some(i);
                 log.switch_step = Some(step);
@@ -241,13 +252,13 @@ impl<'a> Runtime<'a> {
                     .predict(&history)
                     .map_err(|e| RuntimeError::Policy(Box::new(e)))?;
                 inference_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
-                if chunk.poses.len() < need {
+                if chunk.len() < need {
                     return Err(RuntimeError::ShortChunk {
-                        got: chunk.poses.len(),
+                        got: chunk.len(),
                         need,
                     });
                 }
-                queue.extend(&chunk.poses[first..need]);
+                queue.extend(chunk.commands(first..need));
             }
             let Some(action) = queue.pop_front() else {
                 log.ending = Ending::ReplayExhausted;
@@ -255,14 +266,19 @@ impl<'a> Runtime<'a> {
                 return Ok(log);
             };
             let res = env
-                .step(&action)
+                .command(&action)
                 .map_err(|e| RuntimeError::Environment(Box::new(e)))?;
+            let (commanded, commanded_joints) = match action {
+                Command::Pose(pose) => (pose, None),
+                Command::Joints(q) => (res.observation.ee_pose, Some(q)),
+            };
             log.steps.push(StepRecord {
                 step,
                 time: obs.time,
                 stage,
                 ee_pose: obs.ee_pose,
-                commanded: action,
+                commanded,
+                commanded_joints,
                 target_state: g,
                 obstacle_fraction,
                 target_fraction,

@@ -5,7 +5,9 @@
 //! what the robot's detector would have reported — the paper trains on YOLO-World +
 //! MobileSAM output, not on ground truth. End-effector poses and actions are written with
 //! `qw ≥ 0` ([`obstadiff_core::Pose::canonical`]). The image each method sees is taken
-//! from the perceived frame by its [`ImageInput`]: the TOB, RGB, or RGB + TOB depth.
+//! from the perceived frame by its [`ImageInput`]: the TOB, RGB, or RGB + TOB depth. A
+//! policy acting in joint space (`policy.action_frame = "joints"` or `"joint-offsets"`)
+//! gets as its actions the joint goals the arm's IK makes of the recorded commands.
 
 use anyhow::{Context, Result};
 use obstadiff_core::dataset::Dataset;
@@ -13,6 +15,8 @@ use obstadiff_core::env::{Detector, Observation};
 use obstadiff_policy::TrainingSet;
 use obstadiff_policy::data::quantize;
 use obstadiff_policy::resnet::ImageInput;
+use obstadiff_sim::GreenhouseEnv;
+use obstadiff_sim::arm::DOF;
 use obstadiff_sim::detector::SimDetector;
 
 use crate::config::Config;
@@ -49,6 +53,21 @@ pub fn training_set(
     let mut pixels = Vec::new();
     let (mut ee_poses, mut actions) = (Vec::with_capacity(rows), Vec::with_capacity(rows));
     let joint_dim = dataset.manifest().joint_dim as usize;
+    // A joint-space policy learns the joints the simulated arm's IK gives each recorded
+    // command from the recorded joints: the goal the arm was driven to, undisturbed.
+    let ik = if cfg.policy.action_frame.is_joint_space() {
+        anyhow::ensure!(
+            joint_dim == DOF,
+            "{}: policy.action_frame = {:?} learns the arm's {DOF} joint positions, but the \
+             dataset records {joint_dim} per step (one collected before joints were recorded \
+             has none)",
+            dataset.root().display(),
+            cfg.policy.action_frame
+        );
+        Some(GreenhouseEnv::new(cfg.sim.clone())?)
+    } else {
+        None
+    };
     let mut joints = Vec::with_capacity(rows * joint_dim);
     for group in (0..n).step_by(EPISODES_PER_READ) {
         let episodes = group..(group + EPISODES_PER_READ).min(n);
@@ -78,7 +97,17 @@ pub fn training_set(
                 images.extend(pixels.iter().map(|&v| quantize(v)));
                 ee_poses.push(obs.ee_pose.canonical().to_vec7_f32());
                 joints.extend(obs.joints.iter().map(|&q| q as f32));
-                actions.push(frames.action(i)?.canonical().to_vec7_f32());
+                let action = frames.action(i)?;
+                actions.push(match &ik {
+                    None => action.canonical().to_vec7_f32(),
+                    Some(env) => {
+                        let q: [f64; DOF] = std::array::from_fn(|k| obs.joints[k]);
+                        let goal = env.arm().ik(&action, &q, env.ik_params()).map_err(|e| {
+                            anyhow::anyhow!("episode {ep}, frame {row}: IK of the action: {e:?}")
+                        })?;
+                        goal.map(|v| v as f32)
+                    }
+                });
             }
         }
     }

@@ -109,6 +109,53 @@ fn collect_train_and_evaluate_three_trials() {
     ok(&out);
     assert!(String::from_utf8_lossy(&out.stdout).contains("| straight |"));
 
+    // A policy acting in joint space, relative to the observed joints: trained on the
+    // IK's joint goals of the recorded commands and executed as joint commands.
+    let joint_run = root.join("joint-run");
+    let mut args = vec![
+        "train",
+        "--set",
+        "train.epochs=1",
+        "--set",
+        "train.batch_size=8",
+        "--set",
+        "policy.action_frame=joint-offsets",
+        "--set",
+        "policy.observed_joints=7",
+    ];
+    args.extend(TINY);
+    ok(&obstadiff(
+        &args,
+        &[("--data", &data), ("--out", &joint_run)],
+    ));
+    let joint_eval = root.join("joint-eval");
+    let args = [
+        "eval",
+        "--settings",
+        "tpg",
+        "--limit",
+        "1",
+        "--set",
+        "sim.episode_timeout_s=1.5",
+    ];
+    ok(&obstadiff(
+        &args,
+        &[("--run", &joint_run), ("--out", &joint_eval)],
+    ));
+    let log: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(joint_eval.join("logs/tpg_00.json")).unwrap(),
+    )
+    .unwrap();
+    let steps = log["log"]["steps"].as_array().unwrap();
+    assert!(!steps.is_empty());
+    for s in steps.iter().filter(|s| s["stage"] == "align") {
+        assert_eq!(
+            s["commanded_joints"].as_array().map(Vec::len),
+            Some(7),
+            "{s}"
+        );
+    }
+
     // A checkpoint that does not match the run's config is refused with the key named.
     let out = obstadiff(
         &["eval", "--limit", "1", "--set", "policy.down_dims=[8,16]"],

@@ -78,11 +78,11 @@ impl Policy for Expert {
             let now = h.latest().ok_or(ControllerError::NoObservation)?.ee_pose;
             self.progress = self.locate(&now);
             let last = self.path.len() - 1;
-            out.push(ActionChunk {
-                poses: (0..self.horizon)
+            out.push(ActionChunk::of_poses(
+                (0..self.horizon)
                     .map(|i| self.path[(self.progress + i).min(last)])
                     .collect(),
-            });
+            ));
         }
         Ok(out)
     }

@@ -59,6 +59,23 @@ impl Environment for PointWorld {
 
     fn step(&mut self, action: &Pose) -> Result<StepResult, Infallible> {
         self.ee = *action;
+        self.advance()
+    }
+
+    /// The world's three "joints" are the tool's position.
+    fn step_joints(&mut self, joints: &[f64]) -> Result<StepResult, Infallible> {
+        assert_eq!(joints.len(), 3);
+        self.ee.position = Vector3::new(joints[0], joints[1], joints[2]);
+        self.advance()
+    }
+
+    fn control_rate_hz(&self) -> f64 {
+        10.0
+    }
+}
+
+impl PointWorld {
+    fn advance(&mut self) -> Result<StepResult, Infallible> {
         self.time += 0.1;
         let touched = (self.ee.position - Vector3::new(0.5, 0.0, 0.0)).norm() < 0.01;
         let events = if touched {
@@ -72,10 +89,6 @@ impl Environment for PointWorld {
             done: touched,
             min_clearance_m: Some(0.02),
         })
-    }
-
-    fn control_rate_hz(&self) -> f64 {
-        10.0
     }
 }
 
@@ -91,10 +104,11 @@ impl Detector for TruthDetector {
     }
 }
 
-/// Predicts `horizon` poses 1 cm apart along world +x from the oldest observation, and
-/// counts its calls.
+/// Predicts `horizon` poses 1 cm apart along world +x from the oldest observation (as
+/// the point world's joints where `joint_space`), and counts its calls.
 struct Creep {
     calls: usize,
+    joint_space: bool,
 }
 
 impl Policy for Creep {
@@ -111,11 +125,19 @@ impl Policy for Creep {
             .iter()
             .map(|h| {
                 let base = h.latest().unwrap().ee_pose;
-                ActionChunk {
-                    // Index 1 is the current step: one centimetre ahead of it.
-                    poses: (0..16)
-                        .map(|i| base.compose(&Pose::from_position(0.0, -0.01 * i as f64, 0.0)))
-                        .collect(),
+                // Index 1 is the current step: one centimetre ahead of it.
+                let poses: Vec<Pose> = (0..16)
+                    .map(|i| base.compose(&Pose::from_position(0.0, -0.01 * i as f64, 0.0)))
+                    .collect();
+                if self.joint_space {
+                    ActionChunk::of_joints(
+                        poses
+                            .iter()
+                            .map(|p| p.position.iter().copied().collect())
+                            .collect(),
+                    )
+                } else {
+                    ActionChunk::of_poses(poses)
                 }
             })
             .collect())
@@ -172,7 +194,10 @@ fn episode(rt: &Runtime<'_>, policy: &mut Creep) -> EpisodeLog {
 fn executes_eight_actions_of_each_chunk() {
     let lib = ReplayLibrary::default();
     let rt = Runtime::new(params(false, 20), &lib);
-    let mut policy = Creep { calls: 0 };
+    let mut policy = Creep {
+        calls: 0,
+        joint_space: false,
+    };
     let log = episode(&rt, &mut policy);
     assert_eq!(log.ending, Ending::StepLimit);
     assert_eq!(log.steps.len(), 20);
@@ -196,7 +221,10 @@ fn executes_eight_actions_of_each_chunk() {
 fn switches_at_first_step_the_rule_holds_and_replays_relative_to_current_pose() {
     let lib = library();
     let rt = Runtime::new(params(true, 100), &lib);
-    let mut policy = Creep { calls: 0 };
+    let mut policy = Creep {
+        calls: 0,
+        joint_space: false,
+    };
     let log = episode(&rt, &mut policy);
     // Depth at step k is 500 − 10k mm; 310 at k = 19 (> 305), 300 at k = 20.
     assert_eq!(log.switch_step, Some(20));
@@ -236,7 +264,13 @@ fn exhausted_replay_and_no_switch_end_as_failures() {
         ..library().entries()[0].clone()
     }]);
     let rt = Runtime::new(params(true, 100), &short);
-    let log = episode(&rt, &mut Creep { calls: 0 });
+    let log = episode(
+        &rt,
+        &mut Creep {
+            calls: 0,
+            joint_space: false,
+        },
+    );
     assert_eq!(log.ending, Ending::ReplayExhausted);
     assert_eq!(
         log.outcome("olg", 0).violation.as_deref(),
@@ -246,9 +280,36 @@ fn exhausted_replay_and_no_switch_end_as_failures() {
     // Without switching, 30 steps of 1 cm never reach the target 0.5 m away: a timeout.
     let lib = library();
     let rt = Runtime::new(params(false, 30), &lib);
-    let log = episode(&rt, &mut Creep { calls: 0 });
+    let log = episode(
+        &rt,
+        &mut Creep {
+            calls: 0,
+            joint_space: false,
+        },
+    );
     assert_eq!(log.switch_step, None);
     let out = log.outcome("tpg", 1);
     assert!(!out.success);
     assert_eq!(out.violation.as_deref(), Some("timeout"));
+}
+
+#[test]
+fn joint_chunks_are_executed_as_joint_commands_and_the_replay_as_poses() {
+    let lib = library();
+    let rt = Runtime::new(params(true, 100), &lib);
+    let mut policy = Creep {
+        calls: 0,
+        joint_space: true,
+    };
+    let log = episode(&rt, &mut policy);
+    // The same motion as the pose chunks': the switch at step 20, plans at 0, 8 and 16.
+    assert_eq!((log.switch_step, policy.calls), (Some(20), 3));
+    assert_eq!(log.ending, Ending::Completed);
+    for s in &log.steps[..20] {
+        let q = s.commanded_joints.as_ref().expect("a joint command");
+        assert!((q[0] - s.ee_pose.position.x - 0.01).abs() < 1e-9);
+        // The pose a joint command reached.
+        assert!((s.commanded.position.x - q[0]).abs() < 1e-12);
+    }
+    assert!(log.steps[20..].iter().all(|s| s.commanded_joints.is_none()));
 }
