@@ -42,6 +42,30 @@ const TINY: [&str; 16] = [
     "collect.poses_per_config=3",
 ];
 
+/// `eval` arguments for the first TPG trial, cut short.
+const ONE_TPG_TRIAL: [&str; 6] = [
+    "--settings",
+    "tpg",
+    "--limit",
+    "1",
+    "--set",
+    "sim.episode_timeout_s=1.5",
+];
+
+/// One epoch of ObstaDiff on `data` at the tiny configuration, with `extra` arguments.
+fn train_tiny(data: &Path, run: &Path, extra: &[&str]) {
+    let mut args = vec![
+        "train",
+        "--set",
+        "train.epochs=1",
+        "--set",
+        "train.batch_size=8",
+    ];
+    args.extend(extra);
+    args.extend(TINY);
+    ok(&obstadiff(&args, &[("--data", data), ("--out", run)]));
+}
+
 #[test]
 fn collect_train_and_evaluate_three_trials() {
     let root: PathBuf =
@@ -53,17 +77,7 @@ fn collect_train_and_evaluate_three_trials() {
     args.extend(TINY);
     ok(&obstadiff(&args, &[("--out", &data)]));
 
-    let mut args = vec![
-        "train",
-        "--set",
-        "train.epochs=1",
-        "--set",
-        "train.batch_size=8",
-        "--set",
-        "collect.n_replay=0",
-    ];
-    args.extend(TINY);
-    ok(&obstadiff(&args, &[("--data", &data), ("--out", &run)]));
+    train_tiny(&data, &run, &["--set", "collect.n_replay=0"]);
     assert!(run.join("checkpoints/best.safetensors").exists());
     assert!(run.join("config.toml").exists());
 
@@ -94,17 +108,8 @@ fn collect_train_and_evaluate_three_trials() {
 
     // The straight-line reference row runs through the same loop.
     let straight = root.join("straight");
-    let args = [
-        "eval",
-        "--controller",
-        "straight",
-        "--settings",
-        "tpg",
-        "--limit",
-        "1",
-        "--set",
-        "sim.episode_timeout_s=1.5",
-    ];
+    let mut args = vec!["eval", "--controller", "straight"];
+    args.extend(ONE_TPG_TRIAL);
     let out = obstadiff(&args, &[("--run", &run), ("--out", &straight)]);
     ok(&out);
     assert!(String::from_utf8_lossy(&out.stdout).contains("| straight |"));
@@ -112,32 +117,19 @@ fn collect_train_and_evaluate_three_trials() {
     // A policy acting in joint space, relative to the observed joints: trained on the
     // IK's joint goals of the recorded commands and executed as joint commands.
     let joint_run = root.join("joint-run");
-    let mut args = vec![
-        "train",
-        "--set",
-        "train.epochs=1",
-        "--set",
-        "train.batch_size=8",
-        "--set",
-        "policy.action_frame=joint-offsets",
-        "--set",
-        "policy.observed_joints=7",
-    ];
-    args.extend(TINY);
-    ok(&obstadiff(
-        &args,
-        &[("--data", &data), ("--out", &joint_run)],
-    ));
+    train_tiny(
+        &data,
+        &joint_run,
+        &[
+            "--set",
+            "policy.action_frame=joint-offsets",
+            "--set",
+            "policy.observed_joints=7",
+        ],
+    );
     let joint_eval = root.join("joint-eval");
-    let args = [
-        "eval",
-        "--settings",
-        "tpg",
-        "--limit",
-        "1",
-        "--set",
-        "sim.episode_timeout_s=1.5",
-    ];
+    let mut args = vec!["eval"];
+    args.extend(ONE_TPG_TRIAL);
     ok(&obstadiff(
         &args,
         &[("--run", &joint_run), ("--out", &joint_eval)],

@@ -111,6 +111,15 @@ struct Creep {
     joint_space: bool,
 }
 
+impl Creep {
+    fn new(joint_space: bool) -> Self {
+        Creep {
+            calls: 0,
+            joint_space,
+        }
+    }
+}
+
 impl Policy for Creep {
     type Error = Infallible;
     fn n_obs_steps(&self) -> usize {
@@ -194,10 +203,7 @@ fn episode(rt: &Runtime<'_>, policy: &mut Creep) -> EpisodeLog {
 fn executes_eight_actions_of_each_chunk() {
     let lib = ReplayLibrary::default();
     let rt = Runtime::new(params(false, 20), &lib);
-    let mut policy = Creep {
-        calls: 0,
-        joint_space: false,
-    };
+    let mut policy = Creep::new(false);
     let log = episode(&rt, &mut policy);
     assert_eq!(log.ending, Ending::StepLimit);
     assert_eq!(log.steps.len(), 20);
@@ -221,10 +227,7 @@ fn executes_eight_actions_of_each_chunk() {
 fn switches_at_first_step_the_rule_holds_and_replays_relative_to_current_pose() {
     let lib = library();
     let rt = Runtime::new(params(true, 100), &lib);
-    let mut policy = Creep {
-        calls: 0,
-        joint_space: false,
-    };
+    let mut policy = Creep::new(false);
     let log = episode(&rt, &mut policy);
     // Depth at step k is 500 − 10k mm; 310 at k = 19 (> 305), 300 at k = 20.
     assert_eq!(log.switch_step, Some(20));
@@ -264,13 +267,7 @@ fn exhausted_replay_and_no_switch_end_as_failures() {
         ..library().entries()[0].clone()
     }]);
     let rt = Runtime::new(params(true, 100), &short);
-    let log = episode(
-        &rt,
-        &mut Creep {
-            calls: 0,
-            joint_space: false,
-        },
-    );
+    let log = episode(&rt, &mut Creep::new(false));
     assert_eq!(log.ending, Ending::ReplayExhausted);
     assert_eq!(
         log.outcome("olg", 0).violation.as_deref(),
@@ -280,13 +277,7 @@ fn exhausted_replay_and_no_switch_end_as_failures() {
     // Without switching, 30 steps of 1 cm never reach the target 0.5 m away: a timeout.
     let lib = library();
     let rt = Runtime::new(params(false, 30), &lib);
-    let log = episode(
-        &rt,
-        &mut Creep {
-            calls: 0,
-            joint_space: false,
-        },
-    );
+    let log = episode(&rt, &mut Creep::new(false));
     assert_eq!(log.switch_step, None);
     let out = log.outcome("tpg", 1);
     assert!(!out.success);
@@ -297,10 +288,7 @@ fn exhausted_replay_and_no_switch_end_as_failures() {
 fn joint_chunks_are_executed_as_joint_commands_and_the_replay_as_poses() {
     let lib = library();
     let rt = Runtime::new(params(true, 100), &lib);
-    let mut policy = Creep {
-        calls: 0,
-        joint_space: true,
-    };
+    let mut policy = Creep::new(true);
     let log = episode(&rt, &mut policy);
     // The same motion as the pose chunks': the switch at step 20, plans at 0, 8 and 16.
     assert_eq!((log.switch_step, policy.calls), (Some(20), 3));
