@@ -267,6 +267,9 @@ fn a_policy_observing_joints_tells_apart_what_only_the_joints_show() {
     let err = p.predict(&DEMOS.history(0, 2)).unwrap_err().to_string();
     assert!(err.contains("observes 2 joint positions"), "{err}");
     assert_eq!(p.normalizer().joint_dim(), 2);
+    // The open-loop report hands the policy the joints it observes.
+    let r = obstadiff_policy::open_loop::open_loop_errors(&mut p, &data, &[0, 1], 4, 8).unwrap();
+    assert!(r.windows > 0 && r.executed_position_mm.mean.is_finite());
     // A checkpoint that observes joints does not load as one that does not.
     assert!(DiffusionPolicy::load(&report.last_checkpoint, Some(&tiny_policy())).is_err());
 }
