@@ -64,12 +64,7 @@ impl ActionFrame {
                 Ok(())
             }
             ActionFrame::JointOffsets => {
-                let r = reference_joints(joints)?;
-                for a in actions.chunks_exact_mut(POSE_DIM) {
-                    for (v, q) in a.iter_mut().zip(r) {
-                        *v -= q;
-                    }
-                }
+                shift_joints(actions, reference_joints(joints)?, -1.0);
                 Ok(())
             }
         }
@@ -110,12 +105,7 @@ impl ActionFrame {
         {
             let latest = &obs[(n_obs_steps - 1) * state_dim..];
             if self == ActionFrame::JointOffsets {
-                let r = reference_joints(&latest[POSE_DIM..])?;
-                for a in chunk.chunks_exact_mut(POSE_DIM) {
-                    for (v, q) in a.iter_mut().zip(r) {
-                        *v += q;
-                    }
-                }
+                shift_joints(chunk, reference_joints(&latest[POSE_DIM..])?, 1.0);
                 continue;
             }
             let r = pose(&latest[..POSE_DIM], "observed pose")?;
@@ -125,6 +115,15 @@ impl ActionFrame {
             }
         }
         Ok(())
+    }
+}
+
+/// Adds `sign ×` the reference joints to every action of `actions` (`n × 7`).
+fn shift_joints(actions: &mut [f32], reference: &[f32], sign: f32) {
+    for a in actions.chunks_exact_mut(POSE_DIM) {
+        for (v, q) in a.iter_mut().zip(reference) {
+            *v += sign * q;
+        }
     }
 }
 

@@ -222,7 +222,8 @@ impl DiffusionPolicy {
 
     /// A full re-plan from raw states as [`Self::condition`] takes them: raw base-frame
     /// action values `batch × horizon × 7` (quaternions not
-    /// yet normalised in the `base` action frame; normalised by the conversion otherwise).
+    /// yet normalised in the `base` action frame; normalised by the conversion otherwise;
+    /// absolute joint positions in the joint-space frames).
     /// With `samples_per_plan` = k > 1 it samples k chunks per history and keeps one, chosen
     /// by `sample_choice` (the coherent choice against the previous call's chunks, until
     /// [`Policy::reset`]).
