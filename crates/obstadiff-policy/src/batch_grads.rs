@@ -1,4 +1,4 @@
-//! Gradients of one training batch, computed as [`BATCH_PARTS`] parts in parallel.
+//! Gradients of one training batch, computed as [`BATCH_PARTS`] parts, in parallel on flex.
 //!
 //! burn-flex 0.22.1 runs element-wise ops (GroupNorm's arithmetic, Mish, the loss) on the
 //! calling thread and only convolutions and matrix products on its rayon pool, which left
@@ -65,14 +65,17 @@ pub fn batch_gradients(
     if parts == 1 {
         return part(0, crop_rngs.pop().flatten());
     }
-    let results: Vec<Result<(GradientsParams, f64)>> = crop_rngs
-        .into_par_iter()
-        .enumerate()
-        .map(|(i, rng)| {
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| part(i, rng)))
-                .unwrap_or_else(|_| Err(Error::Data("a training batch part panicked".into())))
-        })
-        .collect();
+    let run = |(i, rng): (usize, Option<ChaCha8Rng>)| {
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| part(i, rng)))
+            .unwrap_or_else(|_| Err(Error::Data("a training batch part panicked".into())))
+    };
+    // In parallel on flex's cores; one after the other on a GPU, which runs each part's
+    // kernels across its own cores anyway.
+    let results: Vec<Result<(GradientsParams, f64)>> = if *device == Device::flex() {
+        crop_rngs.into_par_iter().enumerate().map(run).collect()
+    } else {
+        crop_rngs.into_iter().enumerate().map(run).collect()
+    };
     let mut results = results.into_iter();
     let (mut sum, mut loss) = results
         .next()

@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::action_frame::ActionFrame;
 use crate::adamw::AdamWParams;
+use crate::device::TrainDevice;
 use crate::resnet::{DpResnetEncoder, ImageInput, ResnetConfig};
 use crate::scheduler::PredictionType;
 use crate::{Error, Result};
@@ -330,6 +331,8 @@ pub struct TrainConfig {
     /// (Diffusion Policy draws every window once per epoch).
     pub approach_radius_m: f64,
     pub approach_repeat: usize,
+    /// Where the optimiser steps run ([`TrainDevice`]); a resumed run may change it.
+    pub device: TrainDevice,
 }
 
 impl TrainConfig {
@@ -362,6 +365,7 @@ impl Default for TrainConfig {
             shift_px: 0,
             approach_radius_m: 0.0,
             approach_repeat: 1,
+            device: TrainDevice::Cpu,
         }
     }
 }

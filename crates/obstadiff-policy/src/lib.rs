@@ -47,8 +47,8 @@
 //! floats widened inside the product ([`half_gemm`]; our choice, for speed: a step is
 //! bound by reading the weights).
 //!
-//! GPU backends (`cuda`, `wgpu` features) only add burn's devices; training and inference
-//! here run on `Device::flex()`.
+//! Training runs on flex unless `train.device` names a GPU backend compiled in with the
+//! `cuda` or `wgpu` feature ([`device`]); inference always runs on the CPU.
 
 pub mod act;
 pub mod action_frame;
@@ -57,6 +57,7 @@ pub mod batch_grads;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+pub mod device;
 pub mod ema;
 pub mod encoder;
 mod epochs;
@@ -80,6 +81,7 @@ pub use config::{
     TrainConfig,
 };
 pub use data::TrainingSet;
+pub use device::TrainDevice;
 pub use error::{Error, Result};
 pub use policy::DiffusionPolicy;
-pub use train::{TrainReport, train};
+pub use train::{TrainReport, train, train_on};

@@ -2,7 +2,7 @@
 //! encoder, or DP's ResNet-18 for the baselines) and the U-Net, with the ε-prediction loss
 //! (Eq. loss of §3.4).
 
-use burn::module::Module;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::config::{EncoderKind, POSE_DIM, PolicyConfig};
@@ -103,6 +103,15 @@ impl DiffusionModel {
         Ok(Self { encoder, unet })
     }
 
+    /// [`DiffusionModel::new`] drawn on the CPU (autodiff flex) and moved to `device`, so a
+    /// seed gives the same starting weights on every training device.
+    pub fn new_on(config: &PolicyConfig, device: &Device) -> Result<Self> {
+        Ok(moved_from_flex(
+            Self::new(config, &Device::flex().autodiff())?,
+            device,
+        ))
+    }
+
     /// Mean squared error of the U-Net's prediction: of the noise, or with
     /// `prediction_type = "sample"` of the clean actions.
     pub fn loss(
@@ -164,5 +173,26 @@ pub fn unet_config(config: &PolicyConfig) -> UnetConfig {
         down_dims: config.down_dims.clone(),
         kernel_size: config.kernel_size,
         n_groups: config.n_groups,
+    }
+}
+
+/// `model`, made on flex, on `device`. burn draws a weight lazily, on the device it is on at
+/// its first use, so the weights are drawn before the move; on flex itself they stay lazy,
+/// drawn as they always were.
+pub(crate) fn moved_from_flex<M: Module>(model: M, device: &Device) -> M {
+    if *device == Device::flex() {
+        return model;
+    }
+    model.visit(&mut DrawWeights);
+    // `fork`, not `to_device`: a moved autodiff weight stays a tracked leaf.
+    model.fork(device)
+}
+
+/// Draws every lazily initialised weight of a module (the first `val()` does).
+struct DrawWeights;
+
+impl ModuleVisitor for DrawWeights {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let _ = param.val();
     }
 }

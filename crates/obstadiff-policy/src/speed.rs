@@ -206,8 +206,8 @@ impl TrainStepBench {
             config.n_action_steps,
         );
         let sampler = SequenceSampler::new(data.episode_ends(), &[0], spec)?;
-        let device = Device::flex().autodiff();
-        let model = DiffusionModel::new(config, &device)?;
+        let device = train.device.open()?.autodiff();
+        let model = DiffusionModel::new_on(config, &device)?;
         let ema = Ema::new(
             &model,
             EmaConfig {

@@ -34,6 +34,7 @@ use crate::batch_grads::batch_gradients;
 use crate::checkpoint::{CheckpointMeta, save_checkpoint};
 use crate::config::{POSE_DIM, PolicyConfig, TrainConfig};
 use crate::data::TrainingSet;
+use crate::device::TrainDevice;
 use crate::ema::{Ema, EmaConfig};
 use crate::epochs::{Best, EpochMeter, epoch_order, scalar};
 use crate::model::{Batch, DiffusionModel};
@@ -241,12 +242,14 @@ pub(crate) fn write_log(path: &Path, log: &[EpochLog]) -> Result<()> {
     Ok(())
 }
 
-/// The training configs must agree with a resumed run's, except the stopping settings.
+/// The training configs must agree with a resumed run's, except the stopping settings and
+/// the device.
 fn resume_mismatch(stored: &TrainConfig, now: &TrainConfig) -> Option<String> {
     let strip = |c: &TrainConfig| TrainConfig {
         epochs: 0,
         patience: 0,
         progress: false,
+        device: TrainDevice::Cpu,
         ..c.clone()
     };
     (strip(stored) != strip(now))
@@ -278,13 +281,26 @@ fn approach_repeats(
 }
 
 /// Trains the policy on `data` and writes checkpoints and the log to `out_dir`. With
-/// `resume`, continues from `out_dir/resume.bin` when it exists.
+/// `resume`, continues from `out_dir/resume.bin` when it exists. Runs on `train.device`.
 pub fn train(
     data: &TrainingSet,
     policy: &PolicyConfig,
     train: &TrainConfig,
     out_dir: &Path,
     resume: bool,
+) -> Result<TrainReport> {
+    train_on(data, policy, train, out_dir, resume, train.device.open()?)
+}
+
+/// [`train`] on a burn device the caller built (without autodiff), e.g. a wgpu device with
+/// its own options; `train.device` is then only recorded.
+pub fn train_on(
+    data: &TrainingSet,
+    policy: &PolicyConfig,
+    train: &TrainConfig,
+    out_dir: &Path,
+    resume: bool,
+    plain: Device,
 ) -> Result<TrainReport> {
     policy.validate()?;
     train.validate()?;
@@ -331,10 +347,9 @@ pub fn train(
         );
     }
     let schedule = NoiseSchedule::squaredcos_cap_v2(policy.num_train_timesteps)?;
-    let plain = Device::flex();
     let ad = plain.clone().autodiff();
 
-    let mut model = DiffusionModel::new(policy, &ad)?;
+    let mut model = DiffusionModel::new_on(policy, &ad)?;
     let ema_config = EmaConfig {
         power: train.ema_power,
         inv_gamma: train.ema_inv_gamma,

@@ -7,14 +7,16 @@ mod common;
 
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{Device, Tensor, TensorData};
-use common::{TwoDemos, device_turn};
+use common::{TwoDemos, device_turn, ndarray};
 use obstadiff_core::frame::RgbImage;
 use obstadiff_core::policy::Policy;
 use obstadiff_policy::Error;
 use obstadiff_policy::act::checkpoint::ActMeta;
 use obstadiff_policy::act::data::{ActNormalizer, MeanStd};
 use obstadiff_policy::act::model::kl_divergence;
-use obstadiff_policy::act::{ActConfig, ActModel, ActPolicy, ActTrainConfig, train_act};
+use obstadiff_policy::act::{
+    ActConfig, ActModel, ActPolicy, ActTrainConfig, train_act, train_act_on,
+};
 use obstadiff_policy::checkpoint::{checkpoint_bytes, model_from_bytes};
 use obstadiff_policy::resnet::ImageInput;
 
@@ -275,6 +277,41 @@ fn training_falls_writes_its_files_and_resumes() {
     };
     let err = train_act(&data, &other, &quick_train(7), dir.path(), true).unwrap_err();
     assert!(err.to_string().contains("latent_dim"), "{err}");
+}
+
+/// On a device other than flex (ndarray here; a GPU in use) ACT trains, the seed fixes the
+/// run and the checkpoint deploys on the CPU. Its weights are drawn on the CPU in parameter
+/// order before the move, while flex draws them lazily in the order of the first forward
+/// pass, so the run starts from another draw of the same seed than on flex and its losses
+/// are not flex's: the loss falls 4.4× in these 5 epochs (flex's draw: ≥ 5×); a path that
+/// left weights untrained would leave it where it is, hence the bound of 2×.
+#[test]
+fn act_trains_on_another_device() {
+    let _turn = device_turn();
+    let (config, data) = (tiny(H, W), DEMOS.tob_set());
+    let dirs = [0, 1].map(|_| tempfile::tempdir().unwrap());
+    let runs = dirs.each_ref().map(|dir| {
+        train_act_on(
+            &data,
+            &config,
+            &quick_train(5),
+            dir.path(),
+            false,
+            ndarray(),
+        )
+        .unwrap()
+    });
+    let (l0, l4) = (runs[0].log[0].train_loss, runs[0].log[4].train_loss);
+    assert!(l4 * 2.0 <= l0, "loss fell only from {l0} to {l4}");
+    let losses = |r: &obstadiff_policy::TrainReport| -> Vec<(usize, f64)> {
+        r.log.iter().map(|e| (e.step, e.train_loss)).collect()
+    };
+    assert_eq!(losses(&runs[0]), losses(&runs[1]));
+    let mut policy = ActPolicy::load(&runs[0].last_checkpoint, Some(&config)).unwrap();
+    assert_eq!(
+        policy.predict(&DEMOS.history(0, 1)).unwrap().poses.len(),
+        16
+    );
 }
 
 /// ACT(RGB): a three-channel training set and an RGB policy input.

@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::adamw::AdamWParams;
+use crate::device::TrainDevice;
 use crate::resnet::{ImageInput, ResnetConfig};
 use crate::{Error, Result};
 
@@ -147,6 +148,8 @@ pub struct ActTrainConfig {
     /// Seed of batch order and of the CVAE's reparameterisation noise.
     pub seed: u64,
     pub progress: bool,
+    /// Where the optimiser steps run ([`TrainDevice`]); a resumed run may change it.
+    pub device: TrainDevice,
 }
 
 impl Default for ActTrainConfig {
@@ -164,6 +167,7 @@ impl Default for ActTrainConfig {
             patience: 0,
             seed: 0,
             progress: true,
+            device: TrainDevice::Cpu,
         }
     }
 }

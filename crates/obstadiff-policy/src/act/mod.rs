@@ -33,4 +33,4 @@ pub mod train;
 pub use config::{ActConfig, ActTrainConfig};
 pub use model::ActModel;
 pub use policy::ActPolicy;
-pub use train::train_act;
+pub use train::{train_act, train_act_on};

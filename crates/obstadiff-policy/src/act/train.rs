@@ -5,7 +5,8 @@
 //! Differences that ACT itself prescribes: a constant learning rate, no EMA (the saved
 //! weights are the trained ones), the CVAE's reparameterisation noise drawn from the
 //! epoch's ChaCha8 generator. Dropout masks come from the device generator seeded with
-//! `config.seed` at the start; a resumed run continues with a fresh device generator, so it
+//! `config.seed` at the start (the weights are drawn on the CPU, then moved to
+//! `act_train.device`); a resumed run continues with a fresh device generator, so it
 //! is not bit-identical to an uninterrupted one.
 //!
 //! Files in `out_dir`: `best.safetensors`, `last.safetensors`, `resume.bin`,
@@ -28,7 +29,9 @@ use super::data::{ActBatch, ActNormalizer, Demonstrations, make_batch};
 use super::model::ActModel;
 use crate::checkpoint::{config_mismatch, save_checkpoint};
 use crate::config::POSE_DIM;
+use crate::device::TrainDevice;
 use crate::epochs::{Best, EpochMeter, epoch_order, scalar};
+use crate::model::moved_from_flex;
 use crate::resume::{load_record, read_resume, record_bytes, write_resume};
 use crate::train::{EpochLog, TrainReport, write_log};
 use crate::{Error, Result};
@@ -101,12 +104,14 @@ fn evaluate<D: Demonstrations + ?Sized>(
     Ok(sum / n.max(1) as f64)
 }
 
-/// The stored training config must agree with the current one except for when to stop.
+/// The stored training config must agree with the current one except for when to stop and
+/// the device.
 fn train_mismatch(stored: &ActTrainConfig, now: &ActTrainConfig) -> Option<String> {
     let strip = |c: &ActTrainConfig| ActTrainConfig {
         epochs: 0,
         patience: 0,
         progress: false,
+        device: TrainDevice::Cpu,
         ..c.clone()
     };
     (strip(stored) != strip(now))
@@ -114,13 +119,27 @@ fn train_mismatch(stored: &ActTrainConfig, now: &ActTrainConfig) -> Option<Strin
 }
 
 /// Trains ACT on `data` and writes checkpoints and the log to `out_dir`.
-/// With `resume`, continues from `out_dir/resume.bin` when it exists.
+/// With `resume`, continues from `out_dir/resume.bin` when it exists. Runs on
+/// `train.device`.
 pub fn train_act<D: Demonstrations + ?Sized>(
     data: &D,
     config: &ActConfig,
     train: &ActTrainConfig,
     out_dir: &Path,
     resume: bool,
+) -> Result<TrainReport> {
+    train_act_on(data, config, train, out_dir, resume, train.device.open()?)
+}
+
+/// [`train_act`] on a burn device the caller built (without autodiff); `train.device` is
+/// then only recorded.
+pub fn train_act_on<D: Demonstrations + ?Sized>(
+    data: &D,
+    config: &ActConfig,
+    train: &ActTrainConfig,
+    out_dir: &Path,
+    resume: bool,
+    plain: Device,
 ) -> Result<TrainReport> {
     config.validate()?;
     train.validate()?;
@@ -149,9 +168,13 @@ pub fn train_act<D: Demonstrations + ?Sized>(
             "no training window (episodes too short?)".into(),
         ));
     }
-    let plain = Device::flex();
     let ad = plain.clone().autodiff();
-    let mut model = ActModel::new(config, &ad)?;
+    let mut model = moved_from_flex(ActModel::new(config, &Device::flex().autodiff())?, &ad);
+    // Dropout draws from the training device's generator: on flex it goes on from the
+    // weights' draws, as before devices could be chosen; elsewhere it starts at the seed.
+    if plain != Device::flex() {
+        ad.seed(config.seed);
+    }
     let mut optim = train.adamw().init();
     let mut normalizer = ActNormalizer::fit(data, &train_eps)?;
     let (mut step, mut best) = (0usize, Best::new());

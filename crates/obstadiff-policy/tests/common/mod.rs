@@ -23,6 +23,13 @@ pub fn device_turn() -> std::sync::MutexGuard<'static, ()> {
     DEVICE.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// burn's ndarray CPU backend: a device other than flex on every machine, for the path a
+/// GPU takes (tests/devices.rs).
+#[allow(deprecated)] // deprecated in favour of flex; kept here as the second backend
+pub fn ndarray() -> burn::tensor::Device {
+    burn::tensor::Device::ndarray()
+}
+
 /// The diffusion overfit tests' schedule (ObstaDiff, DP(RGB), DP(TOB)): 100 epochs of batch
 /// 8 (500 steps), lr 1e-3, 20 warm-up steps, EMA capped at 0.95 (Diffusion Policy's 500 warm-up steps
 /// and 0.9999 cap are for runs of 10⁵ steps), no validation split.
