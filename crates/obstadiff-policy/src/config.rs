@@ -372,6 +372,7 @@ impl Default for TrainConfig {
 
 impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
+        self.device.check_compiled()?;
         let bad = |m: String| Err(Error::Config(m));
         if self.batch_size == 0 || self.epochs == 0 {
             return bad("batch_size and epochs must be at least 1".into());

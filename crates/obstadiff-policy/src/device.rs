@@ -24,14 +24,30 @@ pub enum TrainDevice {
 }
 
 impl TrainDevice {
+    /// An error naming the cargo feature where this build lacks the device's backend: the
+    /// config checks call it, so a run stops before it reads any data.
+    pub fn check_compiled(self) -> Result<()> {
+        match self {
+            TrainDevice::Cuda(_) if !cfg!(feature = "cuda") => Err(missing_feature(self, "cuda")),
+            TrainDevice::Wgpu if !cfg!(feature = "wgpu") => Err(missing_feature(self, "wgpu")),
+            _ => Ok(()),
+        }
+    }
+
     /// The burn device (without autodiff), checked with one small tensor: a build without
     /// the backend's feature, or a machine where the backend finds no device, is an error
     /// that says so instead of a panic inside the first training step.
     pub fn open(self) -> Result<Device> {
         let device = match self {
             TrainDevice::Cpu => return Ok(Device::flex()),
-            TrainDevice::Cuda(index) => cuda(index)?,
-            TrainDevice::Wgpu => wgpu()?,
+            TrainDevice::Cuda(index) => {
+                self.check_compiled()?;
+                cuda(index)
+            }
+            TrainDevice::Wgpu => {
+                self.check_compiled()?;
+                wgpu()
+            }
         };
         let probe = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 2.0], [2]), &device)
@@ -51,29 +67,28 @@ impl TrainDevice {
 }
 
 #[cfg(feature = "cuda")]
-fn cuda(index: usize) -> Result<Device> {
-    Ok(Device::cuda(index))
+fn cuda(index: usize) -> Device {
+    Device::cuda(index)
 }
 
 #[cfg(not(feature = "cuda"))]
-fn cuda(_: usize) -> Result<Device> {
-    Err(missing_feature("cuda"))
+fn cuda(_: usize) -> Device {
+    unreachable!("check_compiled refuses cuda without the feature")
 }
 
 #[cfg(feature = "wgpu")]
-fn wgpu() -> Result<Device> {
-    Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))
+fn wgpu() -> Device {
+    Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)
 }
 
 #[cfg(not(feature = "wgpu"))]
-fn wgpu() -> Result<Device> {
-    Err(missing_feature("wgpu"))
+fn wgpu() -> Device {
+    unreachable!("check_compiled refuses wgpu without the feature")
 }
 
-#[cfg(any(not(feature = "cuda"), not(feature = "wgpu")))]
-fn missing_feature(feature: &str) -> Error {
+fn missing_feature(device: TrainDevice, feature: &str) -> Error {
     Error::Config(format!(
-        "device \"{feature}\": this build has no {feature} backend; build with \
+        "device \"{device}\": this build has no {feature} backend; build with \
          `cargo build --release --features {feature}`"
     ))
 }
@@ -150,14 +165,19 @@ mod tests {
         }
         assert_eq!(TrainDevice::Cpu.open().unwrap(), Device::flex());
         #[cfg(not(feature = "cuda"))]
-        {
-            let e = TrainDevice::Cuda(0).open().unwrap_err().to_string();
-            assert!(e.contains("--features cuda"), "{e}");
+        for e in [
+            TrainDevice::Cuda(1).check_compiled().unwrap_err(),
+            TrainDevice::Cuda(0).open().unwrap_err(),
+        ] {
+            assert!(e.to_string().contains("--features cuda"), "{e}");
         }
         #[cfg(not(feature = "wgpu"))]
-        {
-            let e = TrainDevice::Wgpu.open().unwrap_err().to_string();
-            assert!(e.contains("--features wgpu"), "{e}");
+        for e in [
+            TrainDevice::Wgpu.check_compiled().unwrap_err(),
+            TrainDevice::Wgpu.open().unwrap_err(),
+        ] {
+            assert!(e.to_string().contains("--features wgpu"), "{e}");
         }
+        assert!(TrainDevice::Cpu.check_compiled().is_ok());
     }
 }

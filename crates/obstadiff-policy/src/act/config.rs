@@ -179,6 +179,7 @@ impl ActTrainConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
+        self.device.check_compiled()?;
         let bad = |m: String| Err(Error::Config(m));
         if self.batch_size == 0 || self.epochs == 0 {
             return bad("act batch_size and epochs must be at least 1".into());
