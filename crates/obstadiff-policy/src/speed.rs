@@ -16,6 +16,7 @@ use crate::Result;
 use crate::batch_grads::batch_gradients;
 use crate::config::{InferenceWeights, POSE_DIM, PolicyConfig, TrainConfig};
 use crate::data::TrainingSet;
+use crate::device::TrainDevice;
 use crate::ema::{Ema, EmaConfig};
 use crate::model::DiffusionModel;
 use crate::normalizer::{MinMax, Normalizer};
@@ -41,6 +42,8 @@ pub struct SpeedReport {
     pub replan_ms: f64,
     /// Training throughput at `batch`: forward, backward, AdamW and EMA update.
     pub train_samples_per_s: f64,
+    /// Where the training steps ran (`train.device`); inference always runs on the CPU.
+    pub train_device: TrainDevice,
 }
 
 /// Threads the flex backend's rayon pool uses.
@@ -163,6 +166,7 @@ pub fn measure(
         step_ms: median(steps),
         replan_ms: median(plans),
         train_samples_per_s: train_throughput(config, train, train_steps)?,
+        train_device: train.device,
     };
     Ok(report)
 }

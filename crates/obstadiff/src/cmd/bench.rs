@@ -68,8 +68,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             r.ddim_steps, r.replan_ms
         );
         println!(
-            "  training (batch {}):              {:>9.1} samples/s",
-            train.batch_size, r.train_samples_per_s
+            "  training (batch {}, {}): {:>12.1} samples/s",
+            train.batch_size, r.train_device, r.train_samples_per_s
         );
     }
     Ok(())
