@@ -10,26 +10,13 @@ use common::{TwoDemos, device_turn, ndarray};
 
 use burn::tensor::Device;
 use obstadiff_core::policy::Policy;
-use obstadiff_policy::{DiffusionPolicy, PolicyConfig, TrainConfig, TrainReport, train, train_on};
+use obstadiff_policy::{DiffusionPolicy, TrainConfig, TrainReport, train, train_on};
 
 const DEMOS: TwoDemos = TwoDemos {
     height: 16,
     width: 16,
     len: 24,
 };
-
-fn policy() -> PolicyConfig {
-    PolicyConfig {
-        obs_height: DEMOS.height,
-        obs_width: DEMOS.width,
-        mask_channels: 16,
-        depth_channels: 16,
-        down_dims: vec![16, 32],
-        step_embed_dim: 16,
-        num_inference_steps: 10,
-        ..PolicyConfig::default()
-    }
-}
 
 fn schedule(epochs: usize) -> TrainConfig {
     TrainConfig {
@@ -72,7 +59,7 @@ fn assert_same_losses(a: &TrainReport, b: &TrainReport) {
 /// lie within 1e-4 of each other (ndarray and wgpu: 4e-6; the positions span [−1, 1]).
 fn trains_like_flex(device: Device) {
     let _turn = device_turn();
-    let (policy, cfg) = (policy(), schedule(6));
+    let (policy, cfg) = (DEMOS.tiny_policy(), schedule(6));
     let data = DEMOS.tob_set();
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let on_flex = train(&data, &policy, &cfg, a.path(), false).unwrap();
@@ -97,7 +84,7 @@ fn trains_like_flex(device: Device) {
 /// its first epochs are the flex run's, and the rest follow an uninterrupted flex run.
 fn resumes_from_flex(device: Device) {
     let _turn = device_turn();
-    let (policy, data) = (policy(), DEMOS.tob_set());
+    let (policy, data) = (DEMOS.tiny_policy(), DEMOS.tob_set());
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let whole = train(&data, &policy, &schedule(4), a.path(), false).unwrap();
     let first = train(&data, &policy, &schedule(2), b.path(), false).unwrap();

@@ -24,16 +24,7 @@ const DEMOS: TwoDemos = TwoDemos {
 };
 
 fn tiny_policy() -> PolicyConfig {
-    PolicyConfig {
-        obs_height: DEMOS.height,
-        obs_width: DEMOS.width,
-        mask_channels: 16,
-        depth_channels: 16,
-        down_dims: vec![16, 32],
-        step_embed_dim: 16,
-        num_inference_steps: 10,
-        ..PolicyConfig::default()
-    }
+    DEMOS.tiny_policy()
 }
 
 fn demos() -> TrainingSet {

@@ -13,7 +13,7 @@ use obstadiff_core::policy::{ObsHistory, PolicyFrame};
 use obstadiff_core::pose::Pose;
 use obstadiff_core::tob::Tob;
 use obstadiff_policy::data::quantize;
-use obstadiff_policy::{TrainConfig, TrainingSet};
+use obstadiff_policy::{PolicyConfig, TrainConfig, TrainingSet};
 
 /// burn's device generator is process-global: tests that draw weights take turns, so each
 /// model comes from its own seed whatever else runs at the same time.
@@ -55,6 +55,20 @@ pub struct TwoDemos {
 }
 
 impl TwoDemos {
+    /// A tiny ObstaDiff policy for these images (U-Net [16, 32], 10 DDIM steps).
+    pub fn tiny_policy(&self) -> PolicyConfig {
+        PolicyConfig {
+            obs_height: self.height,
+            obs_width: self.width,
+            mask_channels: 16,
+            depth_channels: 16,
+            down_dims: vec![16, 32],
+            step_embed_dim: 16,
+            num_inference_steps: 10,
+            ..PolicyConfig::default()
+        }
+    }
+
     /// The TOB of every frame of `episode`: the target mask is a box in the middle rows at
     /// the left (episode 0) or right (episode 1) quarter, obstacles everywhere else, depth 0.5.
     pub fn tob(&self, episode: usize) -> Vec<f32> {
