@@ -38,16 +38,11 @@ impl TrainDevice {
     /// the backend's feature, or a machine where the backend finds no device, is an error
     /// that says so instead of a panic inside the first training step.
     pub fn open(self) -> Result<Device> {
+        self.check_compiled()?;
         let device = match self {
             TrainDevice::Cpu => return Ok(Device::flex()),
-            TrainDevice::Cuda(index) => {
-                self.check_compiled()?;
-                cuda(index)
-            }
-            TrainDevice::Wgpu => {
-                self.check_compiled()?;
-                wgpu()
-            }
+            TrainDevice::Cuda(index) => cuda(index),
+            TrainDevice::Wgpu => wgpu(),
         };
         let probe = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 2.0], [2]), &device)

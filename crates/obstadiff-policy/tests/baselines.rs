@@ -12,11 +12,7 @@ use obstadiff_policy::resnet::ImageInput;
 use obstadiff_policy::scheduler::PredictionType;
 use obstadiff_policy::{DiffusionPolicy, PolicyConfig, TrainingSet, train};
 
-const DEMOS: TwoDemos = TwoDemos {
-    height: 16,
-    width: 16,
-    len: 24,
-};
+const DEMOS: TwoDemos = common::DEMOS_16;
 
 /// The ObstaDiff overfit test's U-Net (tests/training.rs: widths [64, 128], step embedding
 /// 32, 10 DDIM steps) over a ResNet-18 of base width 16 reading `image_input`.

@@ -12,11 +12,7 @@ use burn::tensor::Device;
 use obstadiff_core::policy::Policy;
 use obstadiff_policy::{DiffusionPolicy, TrainConfig, TrainReport, train, train_on};
 
-const DEMOS: TwoDemos = TwoDemos {
-    height: 16,
-    width: 16,
-    len: 24,
-};
+const DEMOS: TwoDemos = common::DEMOS_16;
 
 fn schedule(epochs: usize) -> TrainConfig {
     TrainConfig {

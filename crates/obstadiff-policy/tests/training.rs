@@ -16,12 +16,8 @@ use obstadiff_policy::{
     TrainingSet, train,
 };
 
-const LEN: usize = 24;
-const DEMOS: TwoDemos = TwoDemos {
-    height: 16,
-    width: 16,
-    len: LEN,
-};
+const DEMOS: TwoDemos = common::DEMOS_16;
+const LEN: usize = DEMOS.len;
 
 fn tiny_policy() -> PolicyConfig {
     DEMOS.tiny_policy()

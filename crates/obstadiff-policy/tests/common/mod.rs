@@ -46,6 +46,13 @@ pub fn diffusion_overfit_schedule() -> TrainConfig {
     }
 }
 
+/// The diffusion tests' fixture: 24 frames at 16×16 (training, baselines, devices).
+pub const DEMOS_16: TwoDemos = TwoDemos {
+    height: 16,
+    width: 16,
+    len: 24,
+};
+
 /// Two demonstrations of `len` frames at `height × width`.
 #[derive(Clone, Copy, Debug)]
 pub struct TwoDemos {
