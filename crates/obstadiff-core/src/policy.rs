@@ -25,6 +25,24 @@ pub struct PolicyFrame {
     pub joints: Vec<f64>,
 }
 
+impl PolicyFrame {
+    /// A frame of 1×1 images (one background pixel) at `ee_pose`, for controllers and
+    /// tests that read only the pose.
+    pub fn pose_only(ee_pose: Pose) -> Self {
+        Self {
+            rgb: RgbImage::new(1, 1),
+            depth: DepthImage::new(1, 1),
+            tob: Tob {
+                height: 1,
+                width: 1,
+                data: vec![1.0, 0.0, 0.0, 0.0],
+            },
+            ee_pose,
+            joints: Vec::new(),
+        }
+    }
+}
+
 /// The last `T_o` frames, oldest first.
 #[derive(Clone, Debug)]
 pub struct ObsHistory {
@@ -164,17 +182,7 @@ mod tests {
     use super::*;
 
     fn frame(x: f64) -> PolicyFrame {
-        PolicyFrame {
-            rgb: RgbImage::new(1, 1),
-            depth: DepthImage::new(1, 1),
-            tob: Tob {
-                height: 1,
-                width: 1,
-                data: vec![1.0, 0.0, 0.0, 0.0],
-            },
-            ee_pose: Pose::from_position(x, 0.0, 0.0),
-            joints: Vec::new(),
-        }
+        PolicyFrame::pose_only(Pose::from_position(x, 0.0, 0.0))
     }
 
     #[test]

@@ -1,15 +1,19 @@
 //! What the epoch loops of both trainers ([`crate::train`], [`crate::act::train`]) share:
-//! the epoch's shuffled batch order, the progress bar with the running loss, and the
-//! best/patience bookkeeping of early stopping.
+//! the epoch's shuffled batch order, the progress bar with the running loss, the
+//! best/patience bookkeeping of early stopping, and the run directory's files.
 
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::tensor::Tensor;
 use indicatif::{ProgressBar, ProgressStyle};
+use obstadiff_core::config::write_atomic;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
+use crate::train::{EpochLog, TrainReport, write_log};
 use crate::{Error, Result};
 
 /// The generator of `epoch` (seeded by `(seed, epoch)`; the trainer goes on drawing from it
@@ -143,6 +147,132 @@ impl Best {
     /// Early stopping: `patience` epochs without a new lowest (0 never stops).
     pub(crate) fn stops(&self, patience: usize) -> bool {
         patience > 0 && self.epochs_since >= patience
+    }
+}
+
+/// The counters a run carries from epoch to epoch; both trainers flatten them into their
+/// `resume.bin` header.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub(crate) struct Counters {
+    pub step: usize,
+    pub best_loss: f64,
+    pub epochs_since_best: usize,
+    pub log: Vec<EpochLog>,
+}
+
+/// A run directory's bookkeeping: the counters, and the files every epoch ends with —
+/// `best.safetensors` when the epoch scored lowest, then the trainer's `resume.bin`, then
+/// `last.safetensors` and `train_log.csv`, so a kill at any moment loses at most the
+/// current epoch.
+pub(crate) struct RunProgress {
+    pub step: usize,
+    pub best: Best,
+    pub log: Vec<EpochLog>,
+    resumed_after: Option<usize>,
+    out_dir: PathBuf,
+}
+
+impl RunProgress {
+    /// A fresh run in `out_dir`.
+    pub(crate) fn new(out_dir: &Path) -> Self {
+        Self {
+            step: 0,
+            best: Best::new(),
+            log: Vec::new(),
+            resumed_after: None,
+            out_dir: out_dir.to_path_buf(),
+        }
+    }
+
+    /// Takes over the counters of a resume file.
+    pub(crate) fn resume(&mut self, counters: Counters) {
+        self.step = counters.step;
+        self.best = Best {
+            loss: counters.best_loss,
+            epochs_since: counters.epochs_since_best,
+        };
+        self.resumed_after = counters.log.last().map(|r| r.epoch);
+        self.log = counters.log;
+    }
+
+    /// The counters to save in `resume.bin`.
+    pub(crate) fn counters(&self) -> Counters {
+        Counters {
+            step: self.step,
+            best_loss: self.best.loss,
+            epochs_since_best: self.best.epochs_since,
+            log: self.log.clone(),
+        }
+    }
+
+    /// The epoch to train next.
+    pub(crate) fn first_epoch(&self) -> usize {
+        self.log.last().map_or(1, |r| r.epoch + 1)
+    }
+
+    /// A file of the run directory.
+    pub(crate) fn path(&self, name: &str) -> PathBuf {
+        self.out_dir.join(name)
+    }
+
+    /// Writes `config.toml` (the run's resolved configs) and `normalizer.json`.
+    pub(crate) fn write_settings(
+        &self,
+        configs: &impl Serialize,
+        normalizer: &impl Serialize,
+    ) -> Result<()> {
+        let toml = toml::to_string(configs).map_err(|e| Error::Config(e.to_string()))?;
+        write_atomic(&self.path("config.toml"), toml.as_bytes())?;
+        let json =
+            serde_json::to_string_pretty(normalizer).map_err(|e| Error::Data(e.to_string()))?;
+        write_atomic(&self.path("normalizer.json"), json.as_bytes())?;
+        Ok(())
+    }
+
+    /// Records a finished epoch: `save_best` writes `best.safetensors` when its score (the
+    /// validation loss, else the training loss) is the lowest yet; the row joins the log,
+    /// and with `show` a summary line goes to stderr, starting with `label`.
+    pub(crate) fn record(
+        &mut self,
+        row: EpochLog,
+        label: &str,
+        epochs: usize,
+        show: bool,
+        save_best: impl FnOnce(&Path) -> Result<()>,
+    ) -> Result<()> {
+        if self.best.record(row.val_loss.unwrap_or(row.train_loss)) {
+            save_best(&self.path("best.safetensors"))?;
+        }
+        if show {
+            let val = row
+                .val_loss
+                .map_or(String::new(), |v| format!(", val {v:.4}"));
+            eprintln!(
+                "{label}epoch {}/{epochs}: train {:.4}{val}, {:.1} samples/s",
+                row.epoch, row.train_loss, row.samples_per_s
+            );
+        }
+        self.log.push(row);
+        Ok(())
+    }
+
+    /// After the trainer wrote `resume.bin`: `save_last` writes `last.safetensors`, then
+    /// `train_log.csv` is rewritten.
+    pub(crate) fn close_epoch(&self, save_last: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+        save_last(&self.path("last.safetensors"))?;
+        write_log(&self.path("train_log.csv"), &self.log)
+    }
+
+    /// The outcome, given the run's patience.
+    pub(crate) fn report(self, patience: usize) -> TrainReport {
+        TrainReport {
+            stopped_early: self.best.stops(patience),
+            best_loss: self.best.loss,
+            best_checkpoint: self.path("best.safetensors"),
+            last_checkpoint: self.path("last.safetensors"),
+            resumed_after: self.resumed_after,
+            log: self.log,
+        }
     }
 }
 

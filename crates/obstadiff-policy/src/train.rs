@@ -36,7 +36,7 @@ use crate::config::{POSE_DIM, PolicyConfig, TrainConfig};
 use crate::data::TrainingSet;
 use crate::device::TrainDevice;
 use crate::ema::{Ema, EmaConfig};
-use crate::epochs::{Best, EpochMeter, epoch_order, scalar};
+use crate::epochs::{Counters, EpochMeter, RunProgress, epoch_order, scalar};
 use crate::model::{Batch, DiffusionModel};
 use crate::normalizer::{MinMax, Normalizer};
 use crate::resnet::Crop;
@@ -75,11 +75,9 @@ struct ResumeState {
     policy: PolicyConfig,
     train: TrainConfig,
     normalizer: Normalizer,
-    step: usize,
     ema_updates: usize,
-    best_loss: f64,
-    epochs_since_best: usize,
-    log: Vec<EpochLog>,
+    #[serde(flatten)]
+    counters: Counters,
     blob_sizes: [usize; 3],
 }
 
@@ -358,11 +356,9 @@ pub fn train_on(
     let mut ema = Ema::new(&model, ema_config);
     let mut optim = train.adamw().init();
     let mut normalizer = fit_normalizer(data, &train_eps, &train_sampler, policy)?;
-    let (mut step, mut best) = (0usize, Best::new());
-    let mut log: Vec<EpochLog> = Vec::new();
-    let mut resumed_after = None;
+    let mut run = RunProgress::new(out_dir);
 
-    let resume_path = out_dir.join("resume.bin");
+    let resume_path = run.path("resume.bin");
     if resume && resume_path.exists() {
         let (state, blobs) =
             read_resume::<ResumeState>(&resume_path, RESUME_MAGIC, "a resume file", |s| {
@@ -387,29 +383,14 @@ pub fn train_on(
             .from_bytes(Bytes::from_bytes_vec(blobs[2].clone()))
             .map_err(|e| Error::checkpoint(&resume_path, format!("optimiser state: {e:?}")))?;
         normalizer = state.normalizer;
-        step = state.step;
-        best = Best {
-            loss: state.best_loss,
-            epochs_since: state.epochs_since_best,
-        };
-        resumed_after = state.log.last().map(|r| r.epoch);
-        log = state.log;
+        run.resume(state.counters);
     }
-
-    write_atomic(
-        &out_dir.join("config.toml"),
-        toml::to_string(&ConfigFile {
+    run.write_settings(
+        &ConfigFile {
             policy: policy.clone(),
             train: train.clone(),
-        })
-        .map_err(|e| Error::Config(e.to_string()))?
-        .as_bytes(),
-    )?;
-    write_atomic(
-        &out_dir.join("normalizer.json"),
-        serde_json::to_string_pretty(&normalizer)
-            .map_err(|e| Error::Data(e.to_string()))?
-            .as_bytes(),
+        },
+        &normalizer,
     )?;
 
     let steps_per_epoch = train_sampler.len().div_ceil(train.batch_size);
@@ -426,13 +407,8 @@ pub fn train_on(
         schedule: &schedule,
         shift_px: train.shift_px,
     };
-    let best_path = out_dir.join("best.safetensors");
-    let last_path = out_dir.join("last.safetensors");
-    let first_epoch = log.last().map_or(1, |r| r.epoch + 1);
-    let mut stopped_early = best.stops(train.patience);
-
-    for epoch in first_epoch..=train.epochs {
-        if stopped_early {
+    for epoch in run.first_epoch()..=train.epochs {
+        if run.best.stops(train.patience) {
             break;
         }
         let (mut rng, order) = epoch_order(train.seed, epoch, &repeats);
@@ -440,14 +416,14 @@ pub fn train_on(
             train.seed.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ epoch as u64 ^ 0x6372_6f70,
         );
         let mut meter = EpochMeter::start("", epoch, train.epochs, steps_per_epoch, train.progress);
-        let mut lr = train.learning_rate(step, total_steps);
+        let mut lr = train.learning_rate(run.step, total_steps);
         for chunk in order.chunks(train.batch_size) {
             let batch = batcher.batch(&train_sampler, chunk, &mut rng)?;
             let (grads, loss) = batch_gradients(&model, &batch, policy, &ad, Some(&mut crop_rng))?;
-            lr = train.learning_rate(step, total_steps);
+            lr = train.learning_rate(run.step, total_steps);
             model = optim.step(lr, model, grads);
             ema.update(&model);
-            step += 1;
+            run.step += 1;
             meter.add(loss, chunk.len(), lr);
         }
         let (train_loss, samples_per_s) = meter.finish()?;
@@ -456,25 +432,17 @@ pub fn train_on(
         } else {
             Some(evaluate(&ema.model, &batcher, &val_sampler, train, &plain)?)
         };
-        let score = val_loss.unwrap_or(train_loss);
-        if best.record(score) {
-            save_checkpoint(&best_path, &ema.model, &meta)?;
-        }
-        log.push(EpochLog {
+        let row = EpochLog {
             epoch,
-            step,
+            step: run.step,
             train_loss,
             val_loss,
             lr,
             samples_per_s,
-        });
-        if train.progress {
-            let val = val_loss.map_or(String::new(), |v| format!(", val {v:.4}"));
-            eprintln!(
-                "epoch {epoch}/{}: train {train_loss:.4}{val}, {samples_per_s:.1} samples/s",
-                train.epochs
-            );
-        }
+        };
+        run.record(row, "", train.epochs, train.progress, |path| {
+            save_checkpoint(path, &ema.model, &meta)
+        })?;
         let blobs = [
             record_bytes(model.clone())?,
             record_bytes(ema.model.clone())?,
@@ -487,26 +455,14 @@ pub fn train_on(
             policy: policy.clone(),
             train: train.clone(),
             normalizer: normalizer.clone(),
-            step,
             ema_updates: ema.updates,
-            best_loss: best.loss,
-            epochs_since_best: best.epochs_since,
-            log: log.clone(),
+            counters: run.counters(),
             blob_sizes: blobs.each_ref().map(|b| b.len()),
         };
         write_resume(&resume_path, RESUME_MAGIC, &state, &blobs)?;
-        save_checkpoint(&last_path, &ema.model, &meta)?;
-        write_log(&out_dir.join("train_log.csv"), &log)?;
-        stopped_early = best.stops(train.patience);
+        run.close_epoch(|path| save_checkpoint(path, &ema.model, &meta))?;
     }
-    Ok(TrainReport {
-        log,
-        best_loss: best.loss,
-        stopped_early,
-        resumed_after,
-        best_checkpoint: best_path,
-        last_checkpoint: last_path,
-    })
+    Ok(run.report(train.patience))
 }
 
 /// `config.toml` of a run directory.

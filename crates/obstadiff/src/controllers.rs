@@ -67,7 +67,6 @@ impl Policy for Straight {
 mod tests {
     use super::*;
     use obstadiff_core::policy::PolicyFrame;
-    use obstadiff_core::{DepthImage, RgbImage, Tob};
 
     #[test]
     fn straight_line_reaches_the_goal_at_constant_speed_and_holds() {
@@ -78,17 +77,7 @@ mod tests {
             horizon: 16,
         };
         let mut h = ObsHistory::new(2).unwrap();
-        h.push(PolicyFrame {
-            rgb: RgbImage::new(1, 1),
-            depth: DepthImage::new(1, 1),
-            tob: Tob {
-                height: 1,
-                width: 1,
-                data: vec![1.0, 0.0, 0.0, 0.0],
-            },
-            ee_pose: Pose::IDENTITY,
-            joints: Vec::new(),
-        });
+        h.push(PolicyFrame::pose_only(Pose::IDENTITY));
         let chunk = c.predict(&h).unwrap();
         assert_eq!(chunk.poses.len(), 16);
         // Index 1 (the current step) is 2 cm along, then 2 cm per step to 10 cm, then holds.

@@ -18,7 +18,6 @@ use std::path::Path;
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
-use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -30,10 +29,10 @@ use super::model::ActModel;
 use crate::checkpoint::{config_mismatch, save_checkpoint};
 use crate::config::POSE_DIM;
 use crate::device::TrainDevice;
-use crate::epochs::{Best, EpochMeter, epoch_order, scalar};
+use crate::epochs::{Counters, EpochMeter, RunProgress, epoch_order, scalar};
 use crate::model::moved_from_flex;
 use crate::resume::{load_record, read_resume, record_bytes, write_resume};
-use crate::train::{EpochLog, TrainReport, write_log};
+use crate::train::{EpochLog, TrainReport};
 use crate::{Error, Result};
 
 const RESUME_MAGIC: &[u8; 16] = b"OBSTADIFF-ACTRES";
@@ -44,10 +43,8 @@ struct ResumeState {
     config: ActConfig,
     train: ActTrainConfig,
     normalizer: ActNormalizer,
-    step: usize,
-    best_loss: f64,
-    epochs_since_best: usize,
-    log: Vec<EpochLog>,
+    #[serde(flatten)]
+    counters: Counters,
     blob_sizes: [usize; 2],
 }
 
@@ -177,11 +174,9 @@ pub fn train_act_on<D: Demonstrations + ?Sized>(
     }
     let mut optim = train.adamw().init();
     let mut normalizer = ActNormalizer::fit(data, &train_eps)?;
-    let (mut step, mut best) = (0usize, Best::new());
-    let mut log: Vec<EpochLog> = Vec::new();
-    let mut resumed_after = None;
+    let mut run = RunProgress::new(out_dir);
 
-    let resume_path = out_dir.join("resume.bin");
+    let resume_path = run.path("resume.bin");
     if resume && resume_path.exists() {
         let (state, blobs) =
             read_resume::<ResumeState>(&resume_path, RESUME_MAGIC, "an ACT resume file", |s| {
@@ -203,29 +198,14 @@ pub fn train_act_on<D: Demonstrations + ?Sized>(
             .from_bytes(Bytes::from_bytes_vec(optim_blob))
             .map_err(|e| Error::checkpoint(&resume_path, format!("optimiser state: {e:?}")))?;
         normalizer = state.normalizer;
-        step = state.step;
-        best = Best {
-            loss: state.best_loss,
-            epochs_since: state.epochs_since_best,
-        };
-        resumed_after = state.log.last().map(|r| r.epoch);
-        log = state.log;
+        run.resume(state.counters);
     }
-    let file = ConfigFile {
-        act: config,
-        act_train: train,
-    };
-    write_atomic(
-        &out_dir.join("config.toml"),
-        toml::to_string(&file)
-            .map_err(|e| Error::Config(e.to_string()))?
-            .as_bytes(),
-    )?;
-    write_atomic(
-        &out_dir.join("normalizer.json"),
-        serde_json::to_string_pretty(&normalizer)
-            .map_err(|e| Error::Data(e.to_string()))?
-            .as_bytes(),
+    run.write_settings(
+        &ConfigFile {
+            act: config,
+            act_train: train,
+        },
+        &normalizer,
     )?;
 
     let meta = ActMeta {
@@ -234,12 +214,8 @@ pub fn train_act_on<D: Demonstrations + ?Sized>(
         normalizer: normalizer.clone(),
     };
     let steps_per_epoch = train_sampler.len().div_ceil(train.batch_size);
-    let best_path = out_dir.join("best.safetensors");
-    let last_path = out_dir.join("last.safetensors");
-    let first_epoch = log.last().map_or(1, |r| r.epoch + 1);
-    let mut stopped_early = best.stops(train.patience);
-    for epoch in first_epoch..=train.epochs {
-        if stopped_early {
+    for epoch in run.first_epoch()..=train.epochs {
+        if run.best.stops(train.patience) {
             break;
         }
         let (mut rng, order) = epoch_order(train.seed, epoch, &vec![1; train_sampler.len()]);
@@ -258,7 +234,7 @@ pub fn train_act_on<D: Demonstrations + ?Sized>(
             let loss = model.loss(images, states, actions, Some(noise), config.kl_weight);
             let grads = GradientsParams::from_grads(loss.total.backward(), &model);
             model = optim.step(train.lr, model, grads);
-            step += 1;
+            run.step += 1;
             meter.add(scalar(loss.total.inner())?, batch.size, train.lr);
         }
         let (train_loss, samples_per_s) = meter.finish()?;
@@ -276,25 +252,17 @@ pub fn train_act_on<D: Demonstrations + ?Sized>(
                 &plain,
             )?)
         };
-        let score = val_loss.unwrap_or(train_loss);
-        if best.record(score) {
-            save_checkpoint(&best_path, &eval_model, &meta)?;
-        }
-        log.push(EpochLog {
+        let row = EpochLog {
             epoch,
-            step,
+            step: run.step,
             train_loss,
             val_loss,
             lr: train.lr,
             samples_per_s,
-        });
-        if train.progress {
-            let val = val_loss.map_or(String::new(), |v| format!(", val {v:.4}"));
-            eprintln!(
-                "act epoch {epoch}/{}: train {train_loss:.4}{val}, {samples_per_s:.1} samples/s",
-                train.epochs
-            );
-        }
+        };
+        run.record(row, "act ", train.epochs, train.progress, |path| {
+            save_checkpoint(path, &eval_model, &meta)
+        })?;
         let blobs = [
             record_bytes(model.clone())?,
             optim
@@ -306,23 +274,11 @@ pub fn train_act_on<D: Demonstrations + ?Sized>(
             config: config.clone(),
             train: train.clone(),
             normalizer: normalizer.clone(),
-            step,
-            best_loss: best.loss,
-            epochs_since_best: best.epochs_since,
-            log: log.clone(),
+            counters: run.counters(),
             blob_sizes: blobs.each_ref().map(|b| b.len()),
         };
         write_resume(&resume_path, RESUME_MAGIC, &state, &blobs)?;
-        save_checkpoint(&last_path, &eval_model, &meta)?;
-        write_log(&out_dir.join("train_log.csv"), &log)?;
-        stopped_early = best.stops(train.patience);
+        run.close_epoch(|path| save_checkpoint(path, &eval_model, &meta))?;
     }
-    Ok(TrainReport {
-        log,
-        best_loss: best.loss,
-        stopped_early,
-        resumed_after,
-        best_checkpoint: best_path,
-        last_checkpoint: last_path,
-    })
+    Ok(run.report(train.patience))
 }

@@ -92,21 +92,10 @@ impl Policy for Expert {
 mod tests {
     use super::*;
     use obstadiff_core::policy::PolicyFrame;
-    use obstadiff_core::{DepthImage, RgbImage, Tob};
 
     fn history(at: Pose) -> ObsHistory {
         let mut h = ObsHistory::new(2).unwrap();
-        h.push(PolicyFrame {
-            rgb: RgbImage::new(1, 1),
-            depth: DepthImage::new(1, 1),
-            tob: Tob {
-                height: 1,
-                width: 1,
-                data: vec![1.0, 0.0, 0.0, 0.0],
-            },
-            ee_pose: at,
-            joints: Vec::new(),
-        });
+        h.push(PolicyFrame::pose_only(at));
         h
     }
 
