@@ -370,19 +370,40 @@ impl Default for TrainConfig {
     }
 }
 
+/// The checks both trainers' configs share; `label` starts each message (`""` or `"act "`).
+pub(crate) fn check_training_loop(
+    label: &str,
+    device: TrainDevice,
+    batch_size: usize,
+    epochs: usize,
+    lr: f64,
+    val_ratio: f64,
+) -> Result<()> {
+    device.check_compiled()?;
+    let bad = |m: String| Err(Error::Config(format!("{label}{m}")));
+    if batch_size == 0 || epochs == 0 {
+        return bad("batch_size and epochs must be at least 1".into());
+    }
+    if !(lr > 0.0 && lr.is_finite()) {
+        return bad(format!("lr = {lr} must be positive"));
+    }
+    if !(0.0..1.0).contains(&val_ratio) {
+        return bad(format!("val_ratio = {val_ratio} must be in [0, 1)"));
+    }
+    Ok(())
+}
+
 impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
-        self.device.check_compiled()?;
+        check_training_loop(
+            "",
+            self.device,
+            self.batch_size,
+            self.epochs,
+            self.lr,
+            self.val_ratio,
+        )?;
         let bad = |m: String| Err(Error::Config(m));
-        if self.batch_size == 0 || self.epochs == 0 {
-            return bad("batch_size and epochs must be at least 1".into());
-        }
-        if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return bad(format!("lr = {} must be positive", self.lr));
-        }
-        if !(0.0..1.0).contains(&self.val_ratio) {
-            return bad(format!("val_ratio = {} must be in [0, 1)", self.val_ratio));
-        }
         if !(0.0..=1.0).contains(&self.ema_max_decay) || self.ema_inv_gamma <= 0.0 {
             return bad("ema_max_decay must be in [0, 1] and ema_inv_gamma positive".into());
         }
@@ -464,5 +485,28 @@ mod tests {
         assert!(toml::from_str::<PolicyConfig>("down_dim = [1]").is_err());
         let p: PolicyConfig = toml::from_str("down_dims = [16, 32]\nhorizon = 15").unwrap();
         assert!(p.validate().unwrap_err().to_string().contains("divisible"));
+    }
+
+    #[test]
+    fn both_trainers_reject_an_empty_loop_a_bad_rate_and_split() {
+        use crate::act::ActTrainConfig;
+        let message = |r: Result<()>| r.unwrap_err().to_string();
+        TrainConfig::default().validate().unwrap();
+        ActTrainConfig::default().validate().unwrap();
+        let no_epochs = TrainConfig {
+            epochs: 0,
+            ..TrainConfig::default()
+        };
+        assert!(message(no_epochs.validate()).contains("batch_size and epochs"));
+        let nan_lr = ActTrainConfig {
+            lr: f64::NAN,
+            ..ActTrainConfig::default()
+        };
+        assert!(message(nan_lr.validate()).contains("act lr = NaN"));
+        let all_held_out = ActTrainConfig {
+            val_ratio: 1.0,
+            ..ActTrainConfig::default()
+        };
+        assert!(message(all_held_out.validate()).contains("act val_ratio = 1 must be in [0, 1)"));
     }
 }

@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::adamw::AdamWParams;
+use crate::config::check_training_loop;
 use crate::device::TrainDevice;
 use crate::resnet::{ImageInput, ResnetConfig};
 use crate::{Error, Result};
@@ -179,20 +180,13 @@ impl ActTrainConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
-        self.device.check_compiled()?;
-        let bad = |m: String| Err(Error::Config(m));
-        if self.batch_size == 0 || self.epochs == 0 {
-            return bad("act batch_size and epochs must be at least 1".into());
-        }
-        if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return bad(format!("act lr = {} must be positive", self.lr));
-        }
-        if !(0.0..1.0).contains(&self.val_ratio) {
-            return bad(format!(
-                "act val_ratio = {} must be in [0, 1)",
-                self.val_ratio
-            ));
-        }
-        Ok(())
+        check_training_loop(
+            "act ",
+            self.device,
+            self.batch_size,
+            self.epochs,
+            self.lr,
+            self.val_ratio,
+        )
     }
 }
