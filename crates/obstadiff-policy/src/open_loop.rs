@@ -7,6 +7,10 @@
 //! the runtime would execute) and over the whole horizon. Position error is the Euclidean
 //! distance in the units of the data (metres, reported in mm); angle error is the rotation
 //! angle between the sampled (re-normalised) and the demonstrated quaternion, in degrees.
+//!
+//! The arrival error is what the switch to the replay needs: over the windows whose horizon
+//! reaches the episode's last frame, the chunk's last pose against the demonstration's
+//! last (the bottleneck pose the teacher drove to).
 
 use obstadiff_core::Pose;
 use obstadiff_core::policy::Policy;
@@ -61,6 +65,10 @@ pub struct OpenLoopReport {
     pub horizon_angle_deg: ErrorStats,
     pub hold_position_mm: ErrorStats,
     pub hold_angle_deg: ErrorStats,
+    /// Windows whose horizon reaches their episode's end.
+    pub arrival_windows: usize,
+    pub arrival_position_mm: ErrorStats,
+    pub arrival_angle_deg: ErrorStats,
 }
 
 /// Samples every `stride`-th window of `episodes` (batches of `batch` windows) and compares
@@ -87,11 +95,13 @@ pub fn open_loop_errors(
     let (mut exec_pos, mut exec_ang, mut all_pos, mut all_ang) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut hold_pos, mut hold_ang) = (Vec::new(), Vec::new());
+    let (mut arrival_pos, mut arrival_ang) = (Vec::new(), Vec::new());
     for chunk in windows.chunks(batch.max(1)) {
         let (mut images, mut poses, mut frames) = (Vec::new(), Vec::new(), Vec::new());
         for &w in chunk {
-            let f = sampler
+            let (f, episode) = sampler
                 .frames(w)
+                .zip(sampler.episode(w))
                 .ok_or_else(|| Error::Data(format!("window {w} out of range")))?;
             for &i in &f[..c.n_obs_steps] {
                 data.append_image(i, &mut images);
@@ -100,12 +110,12 @@ pub fn open_loop_errors(
                     poses.extend_from_slice(data.joints(i));
                 }
             }
-            frames.push(f);
+            frames.push((f, episode.end - 1));
         }
         // Each window is its own episode: no previous chunk to be coherent with.
         policy.reset();
         let actions = policy.plan(&images, &poses, chunk.len())?;
-        for (sampled, f) in actions.chunks(c.horizon * POSE_DIM).zip(&frames) {
+        for (sampled, (f, last)) in actions.chunks(c.horizon * POSE_DIM).zip(&frames) {
             let held = Pose::from_vec7_f32(data.ee_pose(f[c.n_obs_steps - 1]))?;
             for (k, (row, &i)) in sampled.chunks(POSE_DIM).zip(f).enumerate() {
                 let got = Pose::from_vec7_f32(row)?;
@@ -116,6 +126,10 @@ pub fn open_loop_errors(
                     exec_ang.push(ang);
                     hold_pos.push(held.distance(&want) * 1e3);
                     hold_ang.push(held.angle_to(&want).to_degrees());
+                }
+                if k + 1 == c.horizon && i == *last {
+                    arrival_pos.push(pos);
+                    arrival_ang.push(ang);
                 }
                 all_pos.push(pos);
                 all_ang.push(ang);
@@ -133,6 +147,9 @@ pub fn open_loop_errors(
         horizon_angle_deg: ErrorStats::of(all_ang)?,
         hold_position_mm: ErrorStats::of(hold_pos)?,
         hold_angle_deg: ErrorStats::of(hold_ang)?,
+        arrival_windows: arrival_pos.len(),
+        arrival_position_mm: ErrorStats::of(arrival_pos)?,
+        arrival_angle_deg: ErrorStats::of(arrival_ang)?,
     })
 }
 

@@ -491,8 +491,9 @@ fn training_resumes_after_the_last_finished_epoch() {
     assert_eq!(csv.lines().count(), 4);
 }
 
-/// The open-loop report covers every window of the chosen episodes and measures the
-/// "hold the last observed pose" reference exactly (by hand: only x differs, by the ramp).
+/// The open-loop report covers every window of the chosen episodes, measures the "hold the
+/// last observed pose" reference exactly (by hand: only x differs, by the ramp) and takes
+/// the arrival error at the windows that reach an episode's end.
 #[test]
 fn open_loop_report_counts_windows_and_measures_holding() {
     let _turn = device_turn();
@@ -522,4 +523,7 @@ fn open_loop_report_counts_windows_and_measures_holding() {
     );
     assert!(r.hold_angle_deg.max < 1e-3);
     assert!(r.executed_position_mm.mean.is_finite() && r.horizon_angle_deg.max <= 180.0);
+    // Windows whose 16 steps reach the episode's last frame: offsets LEN − 16 ..= LEN − 9.
+    assert_eq!(r.arrival_windows, 2 * 8);
+    assert!(r.arrival_position_mm.mean.is_finite() && r.arrival_angle_deg.max <= 180.0);
 }

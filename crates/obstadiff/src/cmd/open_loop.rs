@@ -90,6 +90,12 @@ pub fn run(args: &OpenLoopArgs) -> Result<()> {
     row("horizon: angle deg", &report.horizon_angle_deg);
     row("hold pose: position mm", &report.hold_position_mm);
     row("hold pose: angle deg", &report.hold_angle_deg);
+    println!(
+        "  arrival: the chunk's last pose against the demonstration's, {} windows that reach an episode's end",
+        report.arrival_windows
+    );
+    row("arrival: position mm", &report.arrival_position_mm);
+    row("arrival: angle deg", &report.arrival_angle_deg);
     let samples = match report.samples_per_plan {
         1 => String::new(),
         n => format!("_{n}samples"),
