@@ -154,9 +154,42 @@ pub fn checkpoint_bytes<C: CheckpointKind>(model: &C::Model, meta: &Meta<C>) -> 
     model
         .save_into(&mut store)
         .map_err(|e| Error::Data(format!("serialising weights: {e}")))?;
-    store
+    let bytes = store
         .get_bytes()
-        .map_err(|e| Error::Data(format!("serialising weights: {e}")))
+        .map_err(|e| Error::Data(format!("serialising weights: {e}")))?;
+    sorted_header(bytes)
+}
+
+/// `bytes` with every key of the safetensors header in sorted order. burn-store fills the
+/// metadata from a hash map, so without this two saves of the same weights differ byte for
+/// byte (and a run's checkpoints could not be compared by checksum).
+fn sorted_header(mut bytes: Vec<u8>) -> Result<Vec<u8>> {
+    let (mut header, data_start) = split_header(&bytes).map_err(Error::Data)?;
+    header.sort_all_objects();
+    let mut text = serde_json::to_vec(&header).map_err(|e| Error::Data(e.to_string()))?;
+    // As safetensors writes it: padded with spaces so that the tensor data start 8-aligned.
+    text.resize(text.len().next_multiple_of(8), b' ');
+    let prefix: Vec<u8> = (text.len() as u64)
+        .to_le_bytes()
+        .into_iter()
+        .chain(text)
+        .collect();
+    bytes.splice(..data_start, prefix);
+    Ok(bytes)
+}
+
+/// The JSON header of safetensors `bytes`, parsed, and where the tensor data start.
+fn split_header(bytes: &[u8]) -> std::result::Result<(serde_json::Value, usize), String> {
+    let n = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize)
+        .ok_or("shorter than a safetensors header")?;
+    let end = 8usize.saturating_add(n);
+    let header = bytes
+        .get(8..end)
+        .ok_or_else(|| format!("header of {n} bytes is truncated"))?;
+    let header = serde_json::from_slice(header).map_err(|e| format!("header is not JSON: {e}"))?;
+    Ok((header, end))
 }
 
 /// Writes a checkpoint atomically.
@@ -175,15 +208,7 @@ fn safetensors_metadata(
     bytes: &[u8],
 ) -> Result<serde_json::Map<String, serde_json::Value>> {
     let bad = |m: String| Error::checkpoint(path, m);
-    let n = bytes
-        .get(..8)
-        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize)
-        .ok_or_else(|| bad("shorter than a safetensors header".into()))?;
-    let header = bytes
-        .get(8..8usize.saturating_add(n))
-        .ok_or_else(|| bad(format!("header of {n} bytes is truncated")))?;
-    let mut header: serde_json::Value =
-        serde_json::from_slice(header).map_err(|e| bad(format!("header is not JSON: {e}")))?;
+    let (mut header, _) = split_header(bytes).map_err(bad)?;
     match header.get_mut("__metadata__").map(serde_json::Value::take) {
         Some(serde_json::Value::Object(meta)) => Ok(meta),
         _ => Err(bad("no __metadata__ (not an obstadiff checkpoint)".into())),
@@ -309,6 +334,11 @@ mod tests {
             },
         };
         let bytes = checkpoint_bytes(&model, &meta).unwrap();
+        // The same weights and metadata give the same file, byte for byte, however the
+        // store orders its metadata map.
+        for _ in 0..4 {
+            assert!(checkpoint_bytes(&model, &meta).unwrap() == bytes);
+        }
         let (loaded, meta2) =
             model_from_bytes(Path::new("x"), bytes, Some(&config), &device).unwrap();
         assert_eq!(meta2, meta);
