@@ -13,7 +13,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::train::{EpochLog, TrainReport, write_log};
+use crate::train::{EpochLog, TrainReport};
 use crate::{Error, Result};
 
 /// The generator of `epoch` (seeded by `(seed, epoch)`; the trainer goes on drawing from it
@@ -274,6 +274,20 @@ impl RunProgress {
             log: self.log,
         }
     }
+}
+
+/// `train_log.csv`, one row per epoch.
+fn write_log(path: &Path, log: &[EpochLog]) -> Result<()> {
+    let mut s = String::from("epoch,step,train_loss,val_loss,lr,samples_per_s\n");
+    for r in log {
+        let val = r.val_loss.map_or(String::new(), |v| format!("{v:.6e}"));
+        s.push_str(&format!(
+            "{},{},{:.6e},{},{:.6e},{:.2}\n",
+            r.epoch, r.step, r.train_loss, val, r.lr, r.samples_per_s
+        ));
+    }
+    write_atomic(path, s.as_bytes())?;
+    Ok(())
 }
 
 #[cfg(test)]

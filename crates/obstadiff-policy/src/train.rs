@@ -23,7 +23,6 @@
 use std::path::{Path, PathBuf};
 
 use burn::tensor::{Bytes, Device};
-use obstadiff_core::config::write_atomic;
 use obstadiff_core::sampler::{SequenceSampler, SequenceSpec, split_episodes};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -224,20 +223,6 @@ fn evaluate(
         n += chunk.len();
     }
     Ok(sum / n.max(1) as f64)
-}
-
-/// `train_log.csv`, one row per epoch (both trainers).
-pub(crate) fn write_log(path: &Path, log: &[EpochLog]) -> Result<()> {
-    let mut s = String::from("epoch,step,train_loss,val_loss,lr,samples_per_s\n");
-    for r in log {
-        let val = r.val_loss.map_or(String::new(), |v| format!("{v:.6e}"));
-        s.push_str(&format!(
-            "{},{},{:.6e},{},{:.6e},{:.2}\n",
-            r.epoch, r.step, r.train_loss, val, r.lr, r.samples_per_s
-        ));
-    }
-    write_atomic(path, s.as_bytes())?;
-    Ok(())
 }
 
 /// The training configs must agree with a resumed run's, except the stopping settings and
