@@ -331,6 +331,12 @@ pub struct TrainConfig {
     /// (Diffusion Policy draws every window once per epoch).
     pub approach_radius_m: f64,
     pub approach_repeat: usize,
+    /// Frames a training window may reach past its episode's end, the last frame repeated.
+    /// Unset: Diffusion Policy's `n_action_steps − 1`, which never makes the last
+    /// `horizon − n_action_steps − n_obs_steps + 1` frames the current observation (LeRobot's
+    /// `drop_n_last_frames`); at most `horizon − n_obs_steps`, which observes every frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pad_after: Option<usize>,
     /// Where the optimiser steps run ([`TrainDevice`]); a resumed run may change it.
     pub device: TrainDevice,
 }
@@ -365,6 +371,7 @@ impl Default for TrainConfig {
             shift_px: 0,
             approach_radius_m: 0.0,
             approach_repeat: 1,
+            pad_after: None,
             device: TrainDevice::Cpu,
         }
     }

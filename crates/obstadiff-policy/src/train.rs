@@ -239,6 +239,23 @@ fn resume_mismatch(stored: &TrainConfig, now: &TrainConfig) -> Option<String> {
         .then(|| format!("train config differs: resume.bin has {stored:?}, config is {now:?}"))
 }
 
+/// Diffusion Policy's windows, with the end padding `train.pad_after` where it is set.
+fn training_windows(policy: &PolicyConfig, train: &TrainConfig) -> Result<SequenceSpec> {
+    let mut spec =
+        SequenceSpec::diffusion_policy(policy.horizon, policy.n_obs_steps, policy.n_action_steps);
+    if let Some(pad) = train.pad_after {
+        let most = policy.horizon.saturating_sub(policy.n_obs_steps);
+        if pad > most {
+            return Err(Error::Config(format!(
+                "train.pad_after = {pad} is more than horizon − n_obs_steps = {most}: \
+                 the observed frames would lie past the episode's end"
+            )));
+        }
+        spec.pad_after = pad;
+    }
+    Ok(spec)
+}
+
 /// How often each training window enters an epoch's pool (`train.approach_radius_m`,
 /// `train.approach_repeat`): `approach_repeat` times when the tool at the window's current
 /// observation is within the radius of its episode's last pose, once otherwise.
@@ -308,10 +325,9 @@ pub fn train_on(
             train.shift_px, policy.obs_height, policy.obs_width
         )));
     }
+    let spec = training_windows(policy, train)?;
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
     let (train_eps, val_eps) = split_episodes(data.n_episodes(), train.val_ratio, train.split_seed);
-    let spec =
-        SequenceSpec::diffusion_policy(policy.horizon, policy.n_obs_steps, policy.n_action_steps);
     let train_sampler = SequenceSampler::new(data.episode_ends(), &train_eps, spec)?;
     let val_sampler = SequenceSampler::new(data.episode_ends(), &val_eps, spec)?;
     if train_sampler.is_empty() {
@@ -586,5 +602,33 @@ mod tests {
             assert_eq!(r, if now >= 15 { 3 } else { 1 }, "window {i}, step {now}");
         }
         assert!(repeats.contains(&3));
+    }
+
+    #[test]
+    fn end_padding_reaches_the_last_frame_only_when_asked() {
+        let policy = PolicyConfig::tiny();
+        let (h, to) = (policy.horizon, policy.n_obs_steps);
+        let ends = [40u64];
+        let last_observed = |train: &TrainConfig| {
+            let spec = training_windows(&policy, train).unwrap();
+            let sampler = SequenceSampler::new(&ends, &[0], spec).unwrap();
+            (0..sampler.len())
+                .map(|i| sampler.frames(i).unwrap()[to - 1])
+                .max()
+                .unwrap()
+        };
+        let dp = last_observed(&TrainConfig::default());
+        assert_eq!(dp, 40 - (h - policy.n_action_steps - to + 1) - 1);
+        let all = TrainConfig {
+            pad_after: Some(h - to),
+            ..TrainConfig::default()
+        };
+        assert_eq!(last_observed(&all), 39);
+        let too_far = TrainConfig {
+            pad_after: Some(h - to + 1),
+            ..TrainConfig::default()
+        };
+        let err = training_windows(&policy, &too_far).unwrap_err().to_string();
+        assert!(err.contains("train.pad_after"), "{err}");
     }
 }
