@@ -121,6 +121,12 @@ pub struct EvalConfig {
     pub replay_mode: ReplayMode,
     /// Seed of the simulated detector's errors (mixed with each trial's id).
     pub seed: u64,
+    /// ACT's temporal ensembling for any method: re-plan every step and execute the mean
+    /// of all predictions for it, weights `exp(−m·i)` with `i = 0` the oldest (ACT and
+    /// LeRobot use m = 0.01); `n_action_steps` is then unused. Unset: the paper's receding
+    /// horizon of `n_action_steps` per re-plan.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub temporal_ensemble_coeff: Option<f64>,
 }
 
 impl Default for EvalConfig {
@@ -129,6 +135,7 @@ impl Default for EvalConfig {
             switching: true,
             replay_mode: ReplayMode::Relative,
             seed: 0,
+            temporal_ensemble_coeff: None,
         }
     }
 }
@@ -172,6 +179,12 @@ impl Config {
     /// Cross-section checks that no single section can make.
     fn validate(&self) -> Result<()> {
         self.sim.validate()?;
+        if let Some(m) = self.eval.temporal_ensemble_coeff {
+            ensure!(
+                m.is_finite(),
+                "eval.temporal_ensemble_coeff must be a finite number, not {m}"
+            );
+        }
         self.detector.validate()?;
         self.policy.validate()?;
         self.train.validate()?;

@@ -81,6 +81,7 @@ pub fn runtime_params(cfg: &Config) -> RuntimeParams {
         target_state: cfg.target_state.clone(),
         switch: cfg.switch.clone(),
         n_action_steps: cfg.policy.n_action_steps,
+        temporal_ensemble_coeff: cfg.eval.temporal_ensemble_coeff,
         // The simulator ends the episode at its own timeout; this only bounds the loop.
         max_steps: (cfg.sim.episode_timeout_s * cfg.sim.control_rate_hz).ceil() as usize + 1,
         hole_fill_max_age: cfg.depth.hole_fill_max_age,

@@ -167,6 +167,7 @@ fn params(switching: bool, max_steps: usize) -> RuntimeParams {
             ..SwitchParams::default()
         },
         n_action_steps: 8,
+        temporal_ensemble_coeff: None,
         max_steps,
         hole_fill_max_age: 0,
         switching,
@@ -221,6 +222,24 @@ fn executes_eight_actions_of_each_chunk() {
         assert!((s.commanded.position.x - s.ee_pose.position.x - 0.01).abs() < 1e-9);
     }
     assert_eq!(log.ee_path.len(), 21);
+}
+
+#[test]
+fn temporal_ensembling_replans_every_step() {
+    let lib = ReplayLibrary::default();
+    let mut p = params(false, 12);
+    p.temporal_ensemble_coeff = Some(0.01);
+    let rt = Runtime::new(p, &lib);
+    let mut policy = Creep::new(false);
+    let log = episode(&rt, &mut policy);
+    assert_eq!(log.steps.len(), 12);
+    assert_eq!(policy.calls, 12);
+    assert!(log.steps.iter().all(|s| s.inference_ms.is_some()));
+    // Every chunk continues the path of the ones before, so their mean is the same
+    // centimetre ahead.
+    for s in &log.steps {
+        assert!((s.commanded.position.x - s.ee_pose.position.x - 0.01).abs() < 1e-9);
+    }
 }
 
 #[test]
