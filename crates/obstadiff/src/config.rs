@@ -315,9 +315,30 @@ mod tests {
     fn saved_config_loads_back() {
         let dir = std::env::temp_dir().join("obstadiff-cfg-test");
         let p = dir.join("config.toml");
-        let c = Config::load("quick", &["switch.eps_uv=0.1".into()]).unwrap();
+        let c = Config::load(
+            "quick",
+            &[
+                "switch.eps_uv=0.1".into(),
+                "eval.temporal_ensemble_coeff=0.01".into(),
+            ],
+        )
+        .unwrap();
         c.save(&p).unwrap();
         let back = Config::load(p.to_str().unwrap(), &[]).unwrap();
         assert_eq!(back.switch.eps_uv, 0.1);
+        assert_eq!(back.eval.temporal_ensemble_coeff, Some(0.01));
+        // Unset, it stays unset through a save.
+        Config::load("quick", &[]).unwrap().save(&p).unwrap();
+        let back = Config::load(p.to_str().unwrap(), &[]).unwrap();
+        assert_eq!(back.eval.temporal_ensemble_coeff, None);
+    }
+
+    #[test]
+    fn a_non_finite_ensemble_coefficient_is_refused() {
+        let e = Config::load("quick", &["eval.temporal_ensemble_coeff=nan".into()]).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("temporal_ensemble_coeff"),
+            "{e:#}"
+        );
     }
 }
