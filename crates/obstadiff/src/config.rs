@@ -140,6 +140,18 @@ impl Default for EvalConfig {
     }
 }
 
+impl EvalConfig {
+    fn validate(&self) -> Result<()> {
+        if let Some(m) = self.temporal_ensemble_coeff {
+            ensure!(
+                m.is_finite(),
+                "eval.temporal_ensemble_coeff must be a finite number, not {m}"
+            );
+        }
+        Ok(())
+    }
+}
+
 /// Depth preprocessing before the TOB observation is built.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -179,12 +191,7 @@ impl Config {
     /// Cross-section checks that no single section can make.
     fn validate(&self) -> Result<()> {
         self.sim.validate()?;
-        if let Some(m) = self.eval.temporal_ensemble_coeff {
-            ensure!(
-                m.is_finite(),
-                "eval.temporal_ensemble_coeff must be a finite number, not {m}"
-            );
-        }
+        self.eval.validate()?;
         self.detector.validate()?;
         self.policy.validate()?;
         self.train.validate()?;

@@ -30,7 +30,7 @@ use obstadiff_core::{
 use serde::Serialize;
 
 mod ensemble;
-pub use ensemble::TemporalEnsemble;
+use ensemble::TemporalEnsemble;
 
 /// Settings of the closed loop.
 #[derive(Clone, Debug)]
