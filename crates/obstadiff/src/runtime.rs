@@ -206,7 +206,14 @@ impl<'a> Runtime<'a> {
         let p = &self.params;
         let n_obs = policy.n_obs_steps();
         let first = n_obs.saturating_sub(1);
-        let need = first + p.n_action_steps;
+        // Executed per chunk from index `first` (the current step): n_action_steps, or
+        // with temporal ensembling that step's prediction alone.
+        let executed = if p.temporal_ensemble_coeff.is_some() {
+            1
+        } else {
+            p.n_action_steps
+        };
+        let need = first + executed;
         let mut switch = BottleneckSwitch::new(self.library, p.switch.clone());
         let mut perception =
             Perception::new(p.tob.clone(), p.target_state.clone(), p.hole_fill_max_age);

@@ -109,6 +109,7 @@ impl Detector for TruthDetector {
 struct Creep {
     calls: usize,
     joint_space: bool,
+    horizon: usize,
 }
 
 impl Creep {
@@ -116,6 +117,7 @@ impl Creep {
         Creep {
             calls: 0,
             joint_space,
+            horizon: 16,
         }
     }
 }
@@ -126,7 +128,7 @@ impl Policy for Creep {
         2
     }
     fn horizon(&self) -> usize {
-        16
+        self.horizon
     }
     fn predict_batch(&mut self, hs: &[&ObsHistory]) -> Result<Vec<ActionChunk>, Infallible> {
         self.calls += 1;
@@ -135,7 +137,7 @@ impl Policy for Creep {
             .map(|h| {
                 let base = h.latest().unwrap().ee_pose;
                 // Index 1 is the current step: one centimetre ahead of it.
-                let poses: Vec<Pose> = (0..16)
+                let poses: Vec<Pose> = (0..self.horizon)
                     .map(|i| base.compose(&Pose::from_position(0.0, -0.01 * i as f64, 0.0)))
                     .collect();
                 if self.joint_space {
@@ -240,6 +242,33 @@ fn temporal_ensembling_replans_every_step() {
     for s in &log.steps {
         assert!((s.commanded.position.x - s.ee_pose.position.x - 0.01).abs() < 1e-9);
     }
+}
+
+#[test]
+fn temporal_ensembling_needs_only_the_current_step_of_each_chunk() {
+    let lib = ReplayLibrary::default();
+    let mut p = params(false, 5);
+    // T_o = 2: index 1 is the current step, so two actions suffice with ensembling …
+    let mut policy = Creep {
+        horizon: 2,
+        ..Creep::new(false)
+    };
+    p.temporal_ensemble_coeff = Some(0.01);
+    let log = episode(&Runtime::new(p.clone(), &lib), &mut policy);
+    assert_eq!(log.steps.len(), 5);
+    // … and without it the chunk must hold the 8 actions executed from there.
+    p.temporal_ensemble_coeff = None;
+    let mut world = PointWorld {
+        ee: home(),
+        time: 0.0,
+    };
+    let err = Runtime::new(p, &lib)
+        .run_episode(&mut world, &(), &mut TruthDetector, &mut policy)
+        .unwrap_err();
+    assert!(
+        matches!(err, RuntimeError::ShortChunk { got: 2, need: 9 }),
+        "{err}"
+    );
 }
 
 #[test]
