@@ -239,8 +239,9 @@ fn resume_mismatch(stored: &TrainConfig, now: &TrainConfig) -> Option<String> {
         .then(|| format!("train config differs: resume.bin has {stored:?}, config is {now:?}"))
 }
 
-/// Diffusion Policy's windows, with the end padding `train.pad_after` where it is set.
-fn training_windows(policy: &PolicyConfig, train: &TrainConfig) -> Result<SequenceSpec> {
+/// Diffusion Policy's windows, with the end padding `train.pad_after` where it is set;
+/// an error when the padding does not fit the policy's horizon.
+pub fn training_windows(policy: &PolicyConfig, train: &TrainConfig) -> Result<SequenceSpec> {
     let mut spec =
         SequenceSpec::diffusion_policy(policy.horizon, policy.n_obs_steps, policy.n_action_steps);
     if let Some(pad) = train.pad_after {

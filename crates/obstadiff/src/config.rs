@@ -197,6 +197,8 @@ impl Config {
         self.train.validate()?;
         self.act.validate()?;
         self.act_train.validate()?;
+        // Before anything runs, so a bad padding does not surface after a collection.
+        obstadiff_policy::train::training_windows(&self.policy, &self.train)?;
         let c = &self.collect;
         ensure!(
             (1..=obstadiff_sim::trials::TRAIN_CONFIGS).contains(&c.n_configs)
@@ -304,6 +306,10 @@ mod tests {
         let e = Config::load("quick", &["policy.obs_width=80".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("tob.height/width"), "{e:#}");
         assert!(Config::load("/nonexistent.toml", &[]).is_err());
+        // Quick: horizon 16, two observed frames, so at most 14 frames of end padding.
+        assert!(Config::load("quick", &["train.pad_after=14".into()]).is_ok());
+        let e = Config::load("quick", &["train.pad_after=15".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("train.pad_after"), "{e:#}");
         let e = Config::load("quick", &["sim.image_width=320".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("switch.image_width"), "{e:#}");
         assert!(
