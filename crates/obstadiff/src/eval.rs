@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::cmd::tob::{save_png, write_text};
 use crate::config::Config;
-use crate::runtime::{Ending, EpisodeLog, Runtime, RuntimeParams};
+use obstadiff_runtime::{Ending, EpisodeLog, Runtime, RuntimeParams};
 use crate::{charts, report, scene_view};
 
 /// What to evaluate and where the results go.

@@ -14,7 +14,6 @@ mod npy;
 mod report;
 mod run_dir;
 mod run_policy;
-mod runtime;
 mod scene_view;
 mod training_data;
 mod viz;

@@ -20,7 +20,7 @@ use obstadiff_sim::arm::DOF;
 use obstadiff_sim::detector::SimDetector;
 
 use crate::config::Config;
-use crate::runtime::Perception;
+use obstadiff_runtime::Perception;
 
 /// Demonstrations decoded at a time: the raw frames (RGB, depth and segmentation at the
 /// render size) of all 270 of the quick preset took 1.5 GB beside the 0.3 GB set they are

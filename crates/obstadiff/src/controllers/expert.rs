@@ -133,7 +133,7 @@ mod tests {
     fn expert_reaches_the_bottleneck_through_the_runtime() {
         use crate::config::Config;
         use crate::eval::runtime_params;
-        use crate::runtime::Runtime;
+        use obstadiff_runtime::Runtime;
         use obstadiff_core::ReplayLibrary;
         use obstadiff_core::env::Event;
         use obstadiff_sim::detector::{DetectorConfig, SimDetector};
