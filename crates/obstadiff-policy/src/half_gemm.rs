@@ -151,7 +151,12 @@ mod tests {
     #[test]
     fn matches_the_f32_product_of_the_rounded_weights() {
         if !available() {
-            eprintln!("no AVX2/FMA/F16C on this CPU: the f16 kernel is not used here");
+            // No AVX2/FMA/F16C here: the U-Net keeps f32 weights, and the kernel refuses.
+            let refused = std::panic::catch_unwind(|| {
+                panel_product(&[1.0], 1, 1, 1, &[to_bits(1.0)], 1, &mut [0.0], 1, false)
+            });
+            assert!(refused.is_err(), "the f16 kernel must refuse to run here");
+            eprintln!("no AVX2/FMA/F16C on this CPU: checked that the f16 kernel refuses");
             return;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(5);

@@ -29,9 +29,6 @@ use obstadiff_core::{
 };
 use serde::Serialize;
 
-mod ensemble;
-use ensemble::TemporalEnsemble;
-
 /// Settings of the closed loop.
 #[derive(Clone, Debug)]
 pub struct RuntimeParams {
@@ -40,10 +37,6 @@ pub struct RuntimeParams {
     pub switch: SwitchParams,
     /// Actions executed from each chunk before re-planning (paper: 8).
     pub n_action_steps: usize,
-    /// `Some(m)`: re-plan every step and execute ACT's temporal ensemble of all predictions
-    /// for the step (weights `exp(−m·i)`, oldest first; [`TemporalEnsemble`]) instead of a
-    /// slice of the latest chunk. `None`: the paper's receding horizon.
-    pub temporal_ensemble_coeff: Option<f64>,
     /// Control steps before the runtime gives up (a timeout).
     pub max_steps: usize,
     /// Frames an invalid depth pixel keeps its last valid value.
@@ -206,19 +199,12 @@ impl<'a> Runtime<'a> {
         let p = &self.params;
         let n_obs = policy.n_obs_steps();
         let first = n_obs.saturating_sub(1);
-        // Executed per chunk from index `first` (the current step): n_action_steps, or
-        // with temporal ensembling that step's prediction alone.
-        let executed = if p.temporal_ensemble_coeff.is_some() {
-            1
-        } else {
-            p.n_action_steps
-        };
-        let need = first + executed;
+        // The executed slice starts at index `first`, the current step.
+        let need = first + p.n_action_steps;
         let mut switch = BottleneckSwitch::new(self.library, p.switch.clone());
         let mut perception =
             Perception::new(p.tob.clone(), p.target_state.clone(), p.hole_fill_max_age);
         let mut history = ObsHistory::new(n_obs)?;
-        let mut ensemble = p.temporal_ensemble_coeff.map(TemporalEnsemble::new);
         detector.reset();
         policy.reset();
 
@@ -261,7 +247,7 @@ impl<'a> Runtime<'a> {
                 log.replay_entry = Some(i);
             }
             let mut inference_ms = None;
-            if stage == Stage::Align && (queue.is_empty() || ensemble.is_some()) {
+            if stage == Stage::Align && queue.is_empty() {
                 let t0 = Instant::now();
                 let chunk = policy
                     .predict(&history)
@@ -273,13 +259,7 @@ impl<'a> Runtime<'a> {
                         need,
                     });
                 }
-                match ensemble.as_mut() {
-                    Some(e) => {
-                        e.add(chunk.commands(first..chunk.len()));
-                        queue = e.pop().into_iter().collect();
-                    }
-                    None => queue.extend(chunk.commands(first..need)),
-                }
+                queue.extend(chunk.commands(first..need));
             }
             let Some(action) = queue.pop_front() else {
                 log.ending = Ending::ReplayExhausted;

@@ -169,7 +169,6 @@ fn params(switching: bool, max_steps: usize) -> RuntimeParams {
             ..SwitchParams::default()
         },
         n_action_steps: 8,
-        temporal_ensemble_coeff: None,
         max_steps,
         hole_fill_max_age: 0,
         switching,
@@ -227,42 +226,18 @@ fn executes_eight_actions_of_each_chunk() {
 }
 
 #[test]
-fn temporal_ensembling_replans_every_step() {
+fn a_chunk_shorter_than_the_executed_slice_is_refused() {
     let lib = ReplayLibrary::default();
-    let mut p = params(false, 12);
-    p.temporal_ensemble_coeff = Some(0.01);
-    let rt = Runtime::new(p, &lib);
-    let mut policy = Creep::new(false);
-    let log = episode(&rt, &mut policy);
-    assert_eq!(log.steps.len(), 12);
-    assert_eq!(policy.calls, 12);
-    assert!(log.steps.iter().all(|s| s.inference_ms.is_some()));
-    // Every chunk continues the path of the ones before, so their mean is the same
-    // centimetre ahead.
-    for s in &log.steps {
-        assert!((s.commanded.position.x - s.ee_pose.position.x - 0.01).abs() < 1e-9);
-    }
-}
-
-#[test]
-fn temporal_ensembling_needs_only_the_current_step_of_each_chunk() {
-    let lib = ReplayLibrary::default();
-    let mut p = params(false, 5);
-    // T_o = 2: index 1 is the current step, so two actions suffice with ensembling …
+    // T_o = 2: the slice runs from index 1 for 8 actions, so a chunk needs 9.
     let mut policy = Creep {
         horizon: 2,
         ..Creep::new(false)
     };
-    p.temporal_ensemble_coeff = Some(0.01);
-    let log = episode(&Runtime::new(p.clone(), &lib), &mut policy);
-    assert_eq!(log.steps.len(), 5);
-    // … and without it the chunk must hold the 8 actions executed from there.
-    p.temporal_ensemble_coeff = None;
     let mut world = PointWorld {
         ee: home(),
         time: 0.0,
     };
-    let err = Runtime::new(p, &lib)
+    let err = Runtime::new(params(false, 5), &lib)
         .run_episode(&mut world, &(), &mut TruthDetector, &mut policy)
         .unwrap_err();
     assert!(

@@ -9,7 +9,7 @@ use obstadiff_core::env::Setting;
 use obstadiff_core::metrics::Summary;
 use plotters::prelude::*;
 
-use crate::cmd::tob::save_png;
+use crate::files::save_png;
 
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
@@ -194,7 +194,8 @@ mod tests {
 
     #[test]
     fn rate_bars_draw_one_colour_per_method() {
-        let dir = std::env::temp_dir().join(format!("obstadiff-charts-{}", std::process::id()));
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
         let t = |setting: &str, success| TrialOutcome {
             setting: setting.into(),
             trial: 0,
@@ -225,7 +226,8 @@ mod tests {
 
     #[test]
     fn line_chart_draws_each_curve() {
-        let dir = std::env::temp_dir().join(format!("obstadiff-lines-{}", std::process::id()));
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
         let p = dir.join("loss.png");
         let curve = |label: &str, k: f64| Curve {
             label: label.into(),

@@ -18,7 +18,8 @@ const QUICK: &str = include_str!("../../../configs/quick.toml");
 const PAPER: &str = include_str!("../../../configs/paper.toml");
 
 /// Every section of a preset. Unknown keys are errors, so a typo never passes silently.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+/// `Default` is each section's defaults (what a preset leaves unset).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
     /// Name of the preset this config started from.
@@ -121,12 +122,6 @@ pub struct EvalConfig {
     pub replay_mode: ReplayMode,
     /// Seed of the simulated detector's errors (mixed with each trial's id).
     pub seed: u64,
-    /// ACT's temporal ensembling for any method: re-plan every step and execute the mean
-    /// of all predictions for it, weights `exp(−m·i)` with `i = 0` the oldest (ACT and
-    /// LeRobot use m = 0.01); `n_action_steps` is then unused. Unset: the paper's receding
-    /// horizon of `n_action_steps` per re-plan.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub temporal_ensemble_coeff: Option<f64>,
 }
 
 impl Default for EvalConfig {
@@ -135,20 +130,7 @@ impl Default for EvalConfig {
             switching: true,
             replay_mode: ReplayMode::Relative,
             seed: 0,
-            temporal_ensemble_coeff: None,
         }
-    }
-}
-
-impl EvalConfig {
-    fn validate(&self) -> Result<()> {
-        if let Some(m) = self.temporal_ensemble_coeff {
-            ensure!(
-                m.is_finite(),
-                "eval.temporal_ensemble_coeff must be a finite number, not {m}"
-            );
-        }
-        Ok(())
     }
 }
 
@@ -182,7 +164,7 @@ impl Config {
             ),
         };
         let mut doc = obstadiff_core::config::resolve_table(&text, &origin, overrides)?;
-        derive_policy_input_size(&mut doc);
+        derive_keys(&mut doc).with_context(|| origin.clone())?;
         let cfg: Config = obstadiff_core::config::deserialize(doc, &origin)?;
         cfg.validate().with_context(|| origin.clone())?;
         Ok(cfg)
@@ -191,7 +173,6 @@ impl Config {
     /// Cross-section checks that no single section can make.
     fn validate(&self) -> Result<()> {
         self.sim.validate()?;
-        self.eval.validate()?;
         self.detector.validate()?;
         self.policy.validate()?;
         self.train.validate()?;
@@ -217,35 +198,6 @@ impl Config {
             obstadiff_sim::trials::TRAIN_CONFIGS,
             obstadiff_sim::trials::TRAIN_POSES_PER_CONFIG
         );
-        ensure!(
-            (self.policy.obs_height, self.policy.obs_width)
-                == (self.tob.height as usize, self.tob.width as usize),
-            "policy.obs_height/obs_width ({}×{}) must equal tob.height/width ({}×{}): the policy reads the TOB tensor",
-            self.policy.obs_height,
-            self.policy.obs_width,
-            self.tob.height,
-            self.tob.width
-        );
-        ensure!(
-            (self.act.obs_height, self.act.obs_width)
-                == (self.policy.obs_height, self.policy.obs_width),
-            "act.obs_height/obs_width ({}×{}) must equal tob.height/width ({}×{}): every method sees the same frames",
-            self.act.obs_height,
-            self.act.obs_width,
-            self.tob.height,
-            self.tob.width
-        );
-        let (w, h) = (
-            f64::from(self.sim.image_width),
-            f64::from(self.sim.image_height),
-        );
-        ensure!(
-            self.switch.image_width == w && self.switch.image_height == h,
-            "switch.image_width/height ({}×{}) must equal the camera image sim.image_width/height ({w}×{h}): \
-             the switching rule normalises pixel errors by the image size",
-            self.switch.image_width,
-            self.switch.image_height
-        );
         Ok(())
     }
 
@@ -257,36 +209,54 @@ impl Config {
     }
 }
 
-/// The policy reads the TOB tensor, so `policy.obs_height/obs_width` default to
-/// `tob.height/width`; set explicitly, they must agree (checked in `validate`).
-fn derive_policy_input_size(doc: &mut toml::Table) {
-    let tob = doc
-        .get("tob")
-        .and_then(|t| t.as_table())
-        .cloned()
-        .unwrap_or_default();
-    let tob_default = TobParams::default();
-    let height = tob
-        .get("height")
-        .cloned()
-        .unwrap_or(toml::Value::Integer(i64::from(tob_default.height)));
-    let width = tob
-        .get("width")
-        .cloned()
-        .unwrap_or(toml::Value::Integer(i64::from(tob_default.width)));
-    let policy = doc
-        .entry("policy")
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-    if let Some(p) = policy.as_table_mut() {
-        p.entry("obs_height").or_insert(height.clone());
-        p.entry("obs_width").or_insert(width.clone());
+/// Keys that follow another key, `(section, key, from section, from key)`: the policy and
+/// ACT read the TOB tensor, and the switching rule normalises pixel errors by the camera
+/// image size. Presets do not write them.
+const DERIVED: [(&str, &str, &str, &str); 6] = [
+    ("policy", "obs_height", "tob", "height"),
+    ("policy", "obs_width", "tob", "width"),
+    ("act", "obs_height", "tob", "height"),
+    ("act", "obs_width", "tob", "width"),
+    ("switch", "image_width", "sim", "image_width"),
+    ("switch", "image_height", "sim", "image_height"),
+];
+
+/// Fills every [`DERIVED`] key from its source (the source's default where it is unset).
+/// A derived key may be written (a saved run config holds them all) only with the value it
+/// follows.
+fn derive_keys(doc: &mut toml::Table) -> Result<()> {
+    let defaults = toml::Table::try_from(Config::default()).context("serialising the defaults")?;
+    for (section, key, from_section, from_key) in DERIVED {
+        let lookup = |t: &toml::Table| t.get(from_section)?.get(from_key).cloned();
+        let source = lookup(doc)
+            .or_else(|| lookup(&defaults))
+            .and_then(|v| number(&v))
+            .with_context(|| format!("{from_section}.{from_key} must be a number"))?;
+        let table = doc
+            .entry(section)
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .with_context(|| format!("[{section}] must be a table"))?;
+        if let Some(given) = table.get(key) {
+            ensure!(
+                number(given) == Some(source),
+                "{section}.{key} follows {from_section}.{from_key} ({source}): set {from_section}.{from_key} instead"
+            );
+        }
+        let value = match defaults.get(section).and_then(|t| t.get(key)) {
+            Some(toml::Value::Float(_)) => toml::Value::Float(source),
+            _ => toml::Value::Integer(source as i64),
+        };
+        table.insert(key.to_string(), value);
     }
-    let act = doc
-        .entry("act")
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-    if let Some(a) = act.as_table_mut() {
-        a.entry("obs_height").or_insert(height);
-        a.entry("obs_width").or_insert(width);
+    Ok(())
+}
+
+fn number(v: &toml::Value) -> Option<f64> {
+    match v {
+        toml::Value::Integer(i) => Some(*i as f64),
+        toml::Value::Float(f) => Some(*f),
+        _ => None,
     }
 }
 
@@ -304,54 +274,31 @@ mod tests {
         assert_eq!((p.policy.obs_height, p.policy.obs_width), (240, 160));
         assert!(Config::load("quick", &["tob.widht=3".into()]).is_err());
         let e = Config::load("quick", &["policy.obs_width=80".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("tob.height/width"), "{e:#}");
+        assert!(format!("{e:#}").contains("set tob.width instead"), "{e:#}");
+        assert_eq!(q.act.obs_width, q.tob.width as usize);
         assert!(Config::load("/nonexistent.toml", &[]).is_err());
         // Quick: horizon 16, two observed frames, so at most 14 frames of end padding.
         assert!(Config::load("quick", &["train.pad_after=14".into()]).is_ok());
         let e = Config::load("quick", &["train.pad_after=15".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("train.pad_after"), "{e:#}");
-        let e = Config::load("quick", &["sim.image_width=320".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("switch.image_width"), "{e:#}");
-        assert!(
-            Config::load(
-                "quick",
-                &[
-                    "sim.image_width=320".into(),
-                    "switch.image_width=320".into()
-                ]
-            )
-            .is_ok()
-        );
+        // The switch normalises by the camera image, whatever size it is given.
+        let c = Config::load("quick", &["sim.image_width=320".into()]).unwrap();
+        assert_eq!(c.switch.image_width, 320.0);
+        assert_eq!(q.switch.image_height, f64::from(q.sim.image_height));
+        let e = Config::load("quick", &["switch.image_width=320".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("set sim.image_width instead"), "{e:#}");
     }
 
     #[test]
     fn saved_config_loads_back() {
-        let dir = std::env::temp_dir().join("obstadiff-cfg-test");
-        let p = dir.join("config.toml");
-        let c = Config::load(
-            "quick",
-            &[
-                "switch.eps_uv=0.1".into(),
-                "eval.temporal_ensemble_coeff=0.01".into(),
-            ],
-        )
-        .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("config.toml");
+        // A saved config holds the derived keys too; they load back as they were.
+        let c = Config::load("quick", &["switch.eps_uv=0.1".into()]).unwrap();
         c.save(&p).unwrap();
         let back = Config::load(p.to_str().unwrap(), &[]).unwrap();
         assert_eq!(back.switch.eps_uv, 0.1);
-        assert_eq!(back.eval.temporal_ensemble_coeff, Some(0.01));
-        // Unset, it stays unset through a save.
-        Config::load("quick", &[]).unwrap().save(&p).unwrap();
-        let back = Config::load(p.to_str().unwrap(), &[]).unwrap();
-        assert_eq!(back.eval.temporal_ensemble_coeff, None);
-    }
-
-    #[test]
-    fn a_non_finite_ensemble_coefficient_is_refused() {
-        let e = Config::load("quick", &["eval.temporal_ensemble_coeff=nan".into()]).unwrap_err();
-        assert!(
-            format!("{e:#}").contains("temporal_ensemble_coeff"),
-            "{e:#}"
-        );
+        assert_eq!(back.switch.image_width, c.switch.image_width);
+        assert_eq!(back.policy.obs_height, c.policy.obs_height);
     }
 }

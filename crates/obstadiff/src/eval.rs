@@ -24,7 +24,7 @@ use obstadiff_sim::{BenchmarkTrial, GreenhouseEnv, Trial, World, benchmark_trial
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::cmd::tob::{save_png, write_text};
+use crate::files::{save_png, write_text};
 use crate::config::Config;
 use obstadiff_runtime::{Ending, EpisodeLog, Runtime, RuntimeParams};
 use crate::{charts, report, scene_view};
@@ -81,7 +81,6 @@ pub fn runtime_params(cfg: &Config) -> RuntimeParams {
         target_state: cfg.target_state.clone(),
         switch: cfg.switch.clone(),
         n_action_steps: cfg.policy.n_action_steps,
-        temporal_ensemble_coeff: cfg.eval.temporal_ensemble_coeff,
         // The simulator ends the episode at its own timeout; this only bounds the loop.
         max_steps: (cfg.sim.episode_timeout_s * cfg.sim.control_rate_hz).ceil() as usize + 1,
         hole_fill_max_age: cfg.depth.hole_fill_max_age,
@@ -343,8 +342,8 @@ mod tests {
     #[test]
     fn evaluation_writes_results_and_reuses_finished_trials() {
         let cfg = Config::load("quick", &["sim.episode_timeout_s=0.5".into()]).unwrap();
-        let out = std::env::temp_dir().join(format!("obstadiff-eval-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&out);
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("eval");
         let library = ReplayLibrary::default();
         let job = EvalJob {
             config: &cfg,

@@ -10,7 +10,7 @@ mod collect;
 mod config;
 mod controllers;
 mod eval;
-mod npy;
+mod files;
 mod report;
 mod run_dir;
 mod run_policy;

@@ -8,10 +8,25 @@ use anyhow::{Context, Result};
 use obstadiff_core::env::Setting;
 use obstadiff_core::metrics::{GroupSummary, Summary, TrialOutcome};
 
-use crate::cmd::tob::write_text;
+use crate::files::{csv_text, write_text};
 
 /// Column names of `trials.csv`.
-pub const TRIALS_HEADER: &str = "setting,trial,success,collision,violation,completion_time_s,smoothness_1e4,switch_step,replay_entry,min_clearance_m,mean_inference_ms,bottleneck_offset_mm,bottleneck_angle_deg,redraws";
+pub const TRIALS_HEADER: [&str; 14] = [
+    "setting",
+    "trial",
+    "success",
+    "collision",
+    "violation",
+    "completion_time_s",
+    "smoothness_1e4",
+    "switch_step",
+    "replay_entry",
+    "min_clearance_m",
+    "mean_inference_ms",
+    "bottleneck_offset_mm",
+    "bottleneck_angle_deg",
+    "redraws",
+];
 
 fn opt<T: ToString>(v: &Option<T>) -> String {
     v.as_ref().map(ToString::to_string).unwrap_or_default()
@@ -22,34 +37,33 @@ fn opt_f(v: Option<f64>, digits: usize) -> String {
 }
 
 /// `trials.csv`: one row per trial, empty cells for values that do not apply.
-pub fn trials_csv(trials: &[TrialOutcome]) -> String {
-    let mut s = format!("{TRIALS_HEADER}\n");
-    for t in trials {
-        let _ = writeln!(
-            s,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            t.setting,
-            t.trial,
-            t.success,
-            t.collision,
-            opt(&t.violation),
-            opt_f(t.completion_time_s, 2),
-            opt_f(t.smoothness_1e4, 4),
-            opt(&t.switch_step),
-            opt(&t.replay_entry),
-            opt_f(t.min_clearance_m, 4),
-            opt_f(t.mean_inference_ms, 2),
-            opt_f(t.bottleneck_offset_mm, 1),
-            opt_f(t.bottleneck_angle_deg, 2),
-            t.redraws,
-        );
-    }
-    s
+pub fn trials_csv(trials: &[TrialOutcome]) -> Result<String> {
+    csv_text(
+        &TRIALS_HEADER,
+        trials.iter().map(|t| {
+            vec![
+                t.setting.clone(),
+                t.trial.to_string(),
+                t.success.to_string(),
+                t.collision.to_string(),
+                opt(&t.violation),
+                opt_f(t.completion_time_s, 2),
+                opt_f(t.smoothness_1e4, 4),
+                opt(&t.switch_step),
+                opt(&t.replay_entry),
+                opt_f(t.min_clearance_m, 4),
+                opt_f(t.mean_inference_ms, 2),
+                opt_f(t.bottleneck_offset_mm, 1),
+                opt_f(t.bottleneck_angle_deg, 2),
+                t.redraws.to_string(),
+            ]
+        }),
+    )
 }
 
 /// Writes `trials.csv`, `summary.json` and the one-method `table.md` / `table.csv` into `dir`.
 pub fn write_eval(dir: &Path, summary: &Summary, trials: &[TrialOutcome]) -> Result<()> {
-    write_text(&dir.join("trials.csv"), &trials_csv(trials))?;
+    write_text(&dir.join("trials.csv"), &trials_csv(trials)?)?;
     write_text(
         &dir.join("summary.json"),
         &serde_json::to_string_pretty(summary).context("serialising summary")?,
@@ -60,7 +74,7 @@ pub fn write_eval(dir: &Path, summary: &Summary, trials: &[TrialOutcome]) -> Res
     )?;
     write_text(
         &dir.join("table.csv"),
-        &table_csv(std::slice::from_ref(summary)),
+        &table_csv(std::slice::from_ref(summary))?,
     )?;
     Ok(())
 }
@@ -151,31 +165,32 @@ pub fn table_md(rows: &[Summary]) -> String {
 }
 
 /// Table 1 as CSV, one row per method.
-pub fn table_csv(rows: &[Summary]) -> String {
-    let mut s = String::from(
-        "method,tpg_tsr,olg_tsr,tag_tsr,mean_tsr,tpg_ocr,olg_ocr,tag_ocr,mean_ocr,tct_s,smooth_1e4,n\n",
-    );
-    for r in rows {
-        let get = |k: &str| r.settings.get(k);
-        let f = |v: Option<f64>| opt_f(v, 2);
-        let _ = writeln!(
-            s,
-            "{},{},{},{},{:.2},{},{},{},{:.2},{},{},{}",
-            r.method,
-            f(get("tpg").map(|g| g.tsr)),
-            f(get("olg").map(|g| g.tsr)),
-            f(get("tag").map(|g| g.tsr)),
-            r.pooled.tsr,
-            f(get("tpg").map(|g| g.ocr)),
-            f(get("olg").map(|g| g.ocr)),
-            f(get("tag").map(|g| g.ocr)),
-            r.pooled.ocr,
-            f(r.pooled.tct_s),
-            f(r.pooled.smoothness_1e4),
-            r.pooled.n
-        );
-    }
-    s
+pub fn table_csv(rows: &[Summary]) -> Result<String> {
+    let header = [
+        "method", "tpg_tsr", "olg_tsr", "tag_tsr", "mean_tsr", "tpg_ocr", "olg_ocr", "tag_ocr",
+        "mean_ocr", "tct_s", "smooth_1e4", "n",
+    ];
+    csv_text(
+        &header,
+        rows.iter().map(|r| {
+            let get = |k: &str| r.settings.get(k);
+            let f = |v: Option<f64>| opt_f(v, 2);
+            vec![
+                r.method.clone(),
+                f(get("tpg").map(|g| g.tsr)),
+                f(get("olg").map(|g| g.tsr)),
+                f(get("tag").map(|g| g.tsr)),
+                format!("{:.2}", r.pooled.tsr),
+                f(get("tpg").map(|g| g.ocr)),
+                f(get("olg").map(|g| g.ocr)),
+                f(get("tag").map(|g| g.ocr)),
+                format!("{:.2}", r.pooled.ocr),
+                f(r.pooled.tct_s),
+                f(r.pooled.smoothness_1e4),
+                r.pooled.n.to_string(),
+            ]
+        }),
+    )
 }
 
 #[cfg(test)]
@@ -216,9 +231,9 @@ mod tests {
 
     #[test]
     fn trials_csv_has_header_and_empty_cells() {
-        let csv = trials_csv(&[trial("tpg", 0, true, false), trial("tag", 1, false, true)]);
+        let csv = trials_csv(&[trial("tpg", 0, true, false), trial("tag", 1, false, true)]).unwrap();
         let lines: Vec<&str> = csv.lines().collect();
-        assert_eq!(lines[0], TRIALS_HEADER);
+        assert_eq!(lines[0], TRIALS_HEADER.join(","));
         assert_eq!(
             lines[1],
             "tpg,0,true,false,,12.50,1.0000,40,3,0.0100,80.00,41.2,12.50,0"
@@ -249,7 +264,7 @@ mod tests {
 
     #[test]
     fn table_csv_columns() {
-        let csv = table_csv(&summaries());
+        let csv = table_csv(&summaries()).unwrap();
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(
             lines[0],
@@ -263,9 +278,10 @@ mod tests {
 
     #[test]
     fn eval_files_round_trip() {
-        let dir = std::env::temp_dir().join(format!("obstadiff-report-{}", std::process::id()));
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
         let s = &summaries()[0];
-        write_eval(&dir, s, &[trial("tpg", 0, true, false)]).unwrap();
+        write_eval(dir, s, &[trial("tpg", 0, true, false)]).unwrap();
         let text = std::fs::read_to_string(dir.join("summary.json")).unwrap();
         assert_eq!(&serde_json::from_str::<Summary>(&text).unwrap(), s);
         assert!(

@@ -14,7 +14,7 @@ use obstadiff_policy::resnet::ImageInput;
 use obstadiff_policy::train::EpochLog;
 use serde::{Deserialize, Serialize};
 
-use crate::cmd::tob::write_text;
+use crate::files::write_text;
 use crate::config::Config;
 
 /// The learned alignment policies of Table 1.
@@ -131,23 +131,26 @@ impl RunDir {
     /// The per-epoch losses in `checkpoints/train_log.csv`, by the columns of its header.
     pub fn train_log(&self) -> Result<Vec<EpochLog>> {
         let path = self.checkpoints().join("train_log.csv");
-        let text = std::fs::read_to_string(&path)
+        let mut reader = csv::Reader::from_path(&path)
             .with_context(|| format!("{}: cannot read", path.display()))?;
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+        let header = reader
+            .headers()
+            .with_context(|| format!("{}: no header", path.display()))?
+            .clone();
         let col = |name: &str| {
             header
                 .iter()
-                .position(|h| *h == name)
+                .position(|h| h == name)
                 .with_context(|| format!("{}: no column {name}", path.display()))
         };
         let (epoch, step, train) = (col("epoch")?, col("step")?, col("train_loss")?);
         let (val, lr, rate) = (col("val_loss")?, col("lr")?, col("samples_per_s")?);
-        lines
+        reader
+            .records()
             .enumerate()
-            .map(|(i, line)| {
-                let cells: Vec<&str> = line.split(',').collect();
-                let bad = || format!("{}: line {}: {line:?}", path.display(), i + 2);
+            .map(|(i, record)| {
+                let bad = || format!("{}: line {}", path.display(), i + 2);
+                let cells = record.with_context(bad)?;
                 let num = |c: usize| -> Result<f64> {
                     cells.get(c).and_then(|v| v.parse().ok()).with_context(bad)
                 };

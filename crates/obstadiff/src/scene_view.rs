@@ -206,7 +206,8 @@ mod tests {
 
     #[test]
     fn views_show_plants_and_the_path() {
-        let out = std::env::temp_dir().join("obstadiff-scene-view.png");
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("scene-view.png");
         let cfg = obstadiff_sim::SimConfig::default();
         let trial = obstadiff_sim::trial(
             TrialId {

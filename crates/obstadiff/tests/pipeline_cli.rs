@@ -1,7 +1,7 @@
 //! collect → train → eval through the command line, on a tiny configuration: the loop the
 //! quickstart runs, small enough for CI.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 fn obstadiff(args: &[&str], paths: &[(&str, &Path)]) -> std::process::Output {
@@ -68,9 +68,8 @@ fn train_tiny(data: &Path, run: &Path, extra: &[&str]) {
 
 #[test]
 fn collect_train_and_evaluate_three_trials() {
-    let root: PathBuf =
-        std::env::temp_dir().join(format!("obstadiff-pipeline-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
     let (data, run, eval) = (root.join("data"), root.join("run"), root.join("eval"));
 
     let mut args = vec!["collect", "--quiet", "--set", "collect.n_replay=0"];
@@ -179,9 +178,8 @@ const TINY_ACT: [&str; 12] = [
 
 #[test]
 fn reproduce_trains_and_evaluates_every_method_then_reuses_them() {
-    let root: PathBuf =
-        std::env::temp_dir().join(format!("obstadiff-reproduce-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
     // Collected first at the full episode timeout; reproduce then finds the dataset done.
     let mut args = vec!["collect", "--quiet", "--set", "collect.n_replay=0"];
     args.extend(TINY);

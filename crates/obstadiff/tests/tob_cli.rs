@@ -1,17 +1,10 @@
 //! The `obstadiff tob` command end to end, on a frame made here and on bad input.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 fn obstadiff() -> Command {
     Command::new(env!("CARGO_BIN_EXE_obstadiff"))
-}
-
-fn tempdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("obstadiff-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
 }
 
 /// A 64×48 frame: a far wall at 900 mm, an obstacle block at 400 mm (left), the target
@@ -74,7 +67,8 @@ fn read_npy_f32(path: &Path) -> (String, Vec<f32>) {
 
 #[test]
 fn tob_command_writes_tensor_state_and_panel() {
-    let dir = tempdir("ok");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     write_frame(&dir);
     let out = dir.join("out");
     let res = run_tob(
@@ -118,7 +112,8 @@ fn tob_command_writes_tensor_state_and_panel() {
 
 #[test]
 fn bad_input_gives_one_line_naming_the_file() {
-    let dir = tempdir("bad");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     write_frame(&dir);
     let out = dir.join("out");
 
@@ -149,7 +144,8 @@ fn bad_input_gives_one_line_naming_the_file() {
 #[test]
 fn tob_command_on_the_bundled_example_frame() {
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/frame");
-    let out = tempdir("example");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path();
     let res = run_tob(&example, &out, &[]);
     assert!(
         res.status.success(),
@@ -175,7 +171,8 @@ fn tob_command_on_the_bundled_example_frame() {
 
 #[test]
 fn sim_render_output_is_a_tob_input() {
-    let out = tempdir("render");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path();
     let res = obstadiff()
         .args([
             "sim", "render", "--trial", "olg:4", "--width", "96", "--height", "72", "--out",

@@ -331,9 +331,8 @@ mod tests {
 
     #[test]
     fn info_reads_a_dataset_and_names_a_missing_one() {
-        let dir =
-            std::env::temp_dir().join(format!("obstadiff-cmd-dataset-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("data");
         let header = DatasetHeader {
             seed: 1,
             preset: "quick".into(),

@@ -20,7 +20,7 @@ use obstadiff_core::env::Setting;
 
 use crate::charts::{Curve, line_chart, rate_bars};
 use crate::cmd::eval::{Controller, eval_run};
-use crate::cmd::tob::write_text;
+use crate::files::write_text;
 use crate::cmd::train::train_run;
 use crate::collect::collect;
 use crate::config::Config;
@@ -100,7 +100,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
 
     let table = table_md(&summaries);
     write_text(&args.out.join("table.md"), &table)?;
-    write_text(&args.out.join("table.csv"), &table_csv(&summaries))?;
+    write_text(&args.out.join("table.csv"), &table_csv(&summaries)?)?;
     rate_bars(&args.out.join("rates.png"), &summaries)?;
     line_chart(
         &args.out.join("val_loss.png"),

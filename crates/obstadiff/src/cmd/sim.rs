@@ -16,7 +16,7 @@ use obstadiff_sim::scene::{ObjectKind, Scene, TARGET_REGION};
 use obstadiff_sim::trials::setting_len;
 use obstadiff_sim::{Sawyer, SimConfig, World, benchmark_trial, render};
 
-use crate::cmd::tob::save_png;
+use crate::files::save_png;
 use crate::viz;
 
 #[derive(Debug, clap::Args)]

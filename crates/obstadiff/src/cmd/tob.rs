@@ -1,16 +1,17 @@
 //! `obstadiff tob`: one RGB-D frame and its detections → the TOB observation, the target
 //! state and the Fig. 6 panel.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Result, ensure};
 use obstadiff_core::detection::Detections;
 use obstadiff_core::frame::{check_same_size, read_depth, read_rgb};
 use obstadiff_core::{build_tob, labelled_target_state};
 use serde_json::json;
 
 use crate::config::Config;
-use crate::{npy, viz};
+use crate::files::{save_png, write_npy_f32, write_text};
+use crate::viz;
 
 #[derive(Debug, clap::Args)]
 pub struct TobArgs {
@@ -58,7 +59,7 @@ pub fn run(args: &TobArgs) -> Result<()> {
     let g = labelled_target_state(&depth, target_box.as_ref(), Some(&seg), &cfg.target_state)?;
 
     let out = &args.out;
-    npy::write_f32(&out.join("tob.npy"), &tob.shape(), &tob.data)?;
+    write_npy_f32(&out.join("tob.npy"), &tob.shape(), &tob.data)?;
     let state = json!({
         "target_box": target_box.map(|b| b.to_array()),
         "target_state": g,
@@ -94,28 +95,5 @@ pub fn run(args: &TobArgs) -> Result<()> {
         "panel: {} (RGB + box | index map | background / obstacle | target | depth)",
         out.join("tob.png").display()
     );
-    Ok(())
-}
-
-/// Saves a PNG atomically (encode in memory, then one atomic write).
-pub fn save_png<P, C>(img: &image::ImageBuffer<P, C>, path: &Path) -> Result<()>
-where
-    P: image::PixelWithColorType,
-    [P::Subpixel]: image::EncodableLayout,
-    C: std::ops::Deref<Target = [P::Subpixel]>,
-{
-    let mut bytes = Vec::new();
-    img.write_to(
-        &mut std::io::Cursor::new(&mut bytes),
-        image::ImageFormat::Png,
-    )
-    .with_context(|| format!("{}: encoding PNG", path.display()))?;
-    obstadiff_core::config::write_atomic(path, &bytes)?;
-    Ok(())
-}
-
-/// Writes a text file atomically.
-pub fn write_text(path: &Path, text: &str) -> Result<()> {
-    obstadiff_core::config::write_atomic(path, text.as_bytes())?;
     Ok(())
 }

@@ -1,11 +1,12 @@
-//! Writing `.npy` files (NumPy format 1.0), so that arrays open with `numpy.load`.
+//! The files commands write: text, PNG pictures and `.npy` arrays (NumPy format 1.0, so
+//! they open with `numpy.load`), each written atomically.
 
 use std::path::Path;
 
-use anyhow::{Result, ensure};
+use anyhow::{Context, Result, ensure};
 
 /// Writes little-endian `f32` data of the given C-order shape, atomically.
-pub fn write_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
+pub fn write_npy_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
     let n: usize = shape.iter().product();
     ensure!(
         n == data.len(),
@@ -34,14 +35,49 @@ pub fn write_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
     Ok(())
 }
 
+/// Saves a PNG atomically (encode in memory, then one atomic write).
+pub fn save_png<P, C>(img: &image::ImageBuffer<P, C>, path: &Path) -> Result<()>
+where
+    P: image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+    C: std::ops::Deref<Target = [P::Subpixel]>,
+{
+    let mut bytes = Vec::new();
+    img.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .with_context(|| format!("{}: encoding PNG", path.display()))?;
+    obstadiff_core::config::write_atomic(path, &bytes)?;
+    Ok(())
+}
+
+/// Writes a text file atomically.
+pub fn write_text(path: &Path, text: &str) -> Result<()> {
+    obstadiff_core::config::write_atomic(path, text.as_bytes())?;
+    Ok(())
+}
+
+/// CSV text with `header` and one record per row (RFC 4180 quoting where a cell needs it).
+pub fn csv_text(header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> Result<String> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(header).context("writing CSV")?;
+    for row in rows {
+        w.write_record(&row).context("writing CSV")?;
+    }
+    let bytes = w.into_inner().context("writing CSV")?;
+    String::from_utf8(bytes).context("CSV is not UTF-8")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn header_is_aligned_and_data_follows() {
-        let p = std::env::temp_dir().join("obstadiff-npy-test.npy");
-        write_f32(&p, &[2, 3], &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0]).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.npy");
+        write_npy_f32(&p, &[2, 3], &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0]).unwrap();
         let b = std::fs::read(&p).unwrap();
         assert_eq!(&b[..8], b"\x93NUMPY\x01\x00");
         let hlen = u16::from_le_bytes([b[8], b[9]]) as usize;
@@ -53,6 +89,6 @@ mod tests {
             f32::from_le_bytes(b[b.len() - 4..].try_into().unwrap()),
             5.0
         );
-        assert!(write_f32(&p, &[4], &[1.0]).is_err());
+        assert!(write_npy_f32(&p, &[4], &[1.0]).is_err());
     }
 }
