@@ -19,6 +19,7 @@ pub mod sampler;
 pub mod switching;
 pub mod target_state;
 pub mod tob;
+pub mod val_split;
 
 pub use error::{Error, Result};
 pub use frame::{BBox, DepthImage, IndexMap, RgbImage};
