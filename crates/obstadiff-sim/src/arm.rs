@@ -164,7 +164,7 @@ impl ArmFrames {
 /// Use them to test an end-effector pose without solving IK.
 pub fn tool_capsules(tip: &Pose) -> [Capsule; 2] {
     let z = tip.rotation * V3::z();
-    let cam = tip.compose(&crate::camera::camera_in_tool()).position;
+    let cam = tip.compose(&crate::render::camera::camera_in_tool()).position;
     // The D455 body (124 × 29 × 26 mm) spans the camera's x axis = −tool y.
     let across = tip.rotation * V3::y() * 0.047;
     [
@@ -329,7 +329,7 @@ impl Sawyer {
 
     /// Pose of the camera's optical frame.
     pub fn camera_pose(&self, q: &Joints) -> Pose {
-        self.tip_pose(q).compose(&crate::camera::camera_in_tool())
+        self.tip_pose(q).compose(&crate::render::camera::camera_in_tool())
     }
 
     /// Whether a joint is within [`JOINT_LIMIT_TOLERANCE`] of a limit.

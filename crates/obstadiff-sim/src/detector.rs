@@ -28,6 +28,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::SimError;
+use crate::render::label_box;
 
 /// Error rates of the simulated detector: the `[detector]` section of a preset.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -198,20 +199,6 @@ impl Detector for SimDetector {
     fn reset(&mut self) {
         self.rng = ChaCha8Rng::seed_from_u64(self.seed);
     }
-}
-
-/// Bounding box of the pixels equal to `value`, `None` if there are none.
-fn label_box(img: &IndexMap, value: u8) -> Option<BBox> {
-    let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
-    for (x, y, p) in img.enumerate_pixels() {
-        if p.0[0] == value {
-            x0 = x0.min(x);
-            y0 = y0.min(y);
-            x1 = x1.max(x);
-            y1 = y1.max(y);
-        }
-    }
-    (x0 != u32::MAX).then(|| BBox::new(x0 as f32, y0 as f32, (x1 + 1) as f32, (y1 + 1) as f32))
 }
 
 /// Dilates (`r > 0`) or erodes (`r < 0`) a binary mask with a `(2|r|+1)²` square.

@@ -7,10 +7,10 @@ use obstadiff_core::env::{Environment, Event, Observation, StepResult, TrialId, 
 
 use crate::SimError;
 use crate::arm::{DOF, IkParams, Joints, Sawyer, joint_gap};
-use crate::camera::{DepthSensor, Intrinsics};
 use crate::config::SimConfig;
 use crate::contact::{self, Contacts};
 use crate::noise::splitmix64;
+use crate::render::camera::{DepthSensor, Intrinsics};
 use crate::render::{Frame, render};
 use crate::scene::{Role, Scene};
 use crate::trials::Trial;

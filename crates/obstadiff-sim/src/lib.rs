@@ -25,7 +25,6 @@
 pub mod arm;
 pub mod benchmark;
 pub mod bvh;
-pub mod camera;
 pub mod config;
 pub mod contact;
 pub mod detector;
@@ -38,6 +37,9 @@ pub mod render;
 pub mod scene;
 pub mod trials;
 pub mod world;
+
+/// The camera model (intrinsics, mount, depth sensor), kept at the crate root for its users.
+pub use render::camera;
 
 pub use arm::{Joints, Sawyer};
 pub use benchmark::{BenchmarkTrial, benchmark_trial, first_reachable};

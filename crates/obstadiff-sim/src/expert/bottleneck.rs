@@ -11,7 +11,7 @@
 //! - The tool z axis is `a` (the camera looks along tool z); the tool x axis (image "down")
 //!   is the world's down direction made orthogonal to `a` (an upright image), then rolled
 //!   about `a` by the candidate's roll. With the camera mount of
-//!   [`crate::camera::camera_in_tool`], the tool tip lies 0.10 m ahead of the camera and
+//!   [`crate::render::camera::camera_in_tool`], the tool tip lies 0.10 m ahead of the camera and
 //!   0.07 m from its axis (below it when upright): 0.23 m short of the fruit centre at the
 //!   nominal stand-off.
 //!
@@ -48,10 +48,10 @@ use obstadiff_core::{Pose, TargetStateParams, target_state};
 use rayon::prelude::*;
 
 use crate::arm::{IkParams, Joints, Sawyer, joint_gap};
-use crate::camera::{DepthSensor, Intrinsics, camera_in_tool};
 use crate::config::SimConfig;
 use crate::contact;
 use crate::geometry::V3;
+use crate::render::camera::{DepthSensor, Intrinsics, camera_in_tool};
 use crate::scene::Role;
 use crate::world::World;
 
