@@ -7,9 +7,7 @@ pub mod demo;
 pub mod planner;
 
 pub use bottleneck::{Bottleneck, CAMERA_STANDOFF_M, bottleneck};
-pub use demo::{
-    Demo, DemoInfo, DemoParams, alignment_demo, expert_commands, interaction_demo, takeover_demo,
-};
+pub use demo::{Demo, DemoInfo, DemoParams, alignment_demo, expert_commands, interaction_demo};
 pub use planner::{PlannedPath, PlannerParams, plan};
 
 /// Errors of the demonstrator.
