@@ -164,7 +164,9 @@ impl ArmFrames {
 /// Use them to test an end-effector pose without solving IK.
 pub fn tool_capsules(tip: &Pose) -> [Capsule; 2] {
     let z = tip.rotation * V3::z();
-    let cam = tip.compose(&crate::render::camera::camera_in_tool()).position;
+    let cam = tip
+        .compose(&crate::render::camera::camera_in_tool())
+        .position;
     // The D455 body (124 × 29 × 26 mm) spans the camera's x axis = −tool y.
     let across = tip.rotation * V3::y() * 0.047;
     [
@@ -196,9 +198,6 @@ pub struct IkFailure {
 /// solve settle the posture to [`IkParams::posture_tolerance`] along a 1 cm path.
 pub const POSTURE_GAIN: f64 = 0.5;
 
-/// Gain of the limit term of [`IkParams::limit_margin`].
-const LIMIT_GAIN: f64 = 0.5;
-
 /// Settings of the damped-least-squares solver.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IkParams {
@@ -220,12 +219,6 @@ pub struct IkParams {
     /// With the posture term on, a descent ends only when its whole step (task and
     /// posture) is below this many radians, so the redundant joint has settled too.
     pub posture_tolerance: f64,
-    /// A solution with a joint nearer than this to a limit, radians, is moved along the
-    /// self-motion until every joint is this far from its limits where the pose allows
-    /// (null-space term `(I − J⁺J)·LIMIT_GAIN·(margin − distance)` away from the limit); 0
-    /// disables it. Plain DLS stops at the first solution from the seed, so a path can
-    /// drive the elbow's roll into its limit although the pose has solutions clear of it.
-    pub limit_margin: f64,
 }
 
 impl Default for IkParams {
@@ -239,7 +232,6 @@ impl Default for IkParams {
             rotation_weight: 0.3,
             posture_gain: 0.0,
             posture_tolerance: 1e-4,
-            limit_margin: 0.0,
         }
     }
 }
@@ -329,7 +321,8 @@ impl Sawyer {
 
     /// Pose of the camera's optical frame.
     pub fn camera_pose(&self, q: &Joints) -> Pose {
-        self.tip_pose(q).compose(&crate::render::camera::camera_in_tool())
+        self.tip_pose(q)
+            .compose(&crate::render::camera::camera_in_tool())
     }
 
     /// Whether a joint is within [`JOINT_LIMIT_TOLERANCE`] of a limit.
@@ -416,14 +409,13 @@ impl Sawyer {
     }
 
     /// One descent from `q`: plain damped least squares to the first solution, then, when
-    /// `p.posture_gain > 0` or a joint is within `p.limit_margin` of a limit, a second
-    /// descent with the null-space pull from it (see
+    /// `p.posture_gain > 0`, a second descent with the null-space pull from it (see
     /// [`Sawyer::ik`]). The plain solution stands where the second one fails or ends at a
     /// joint limit, so the posture term never costs a solution: reaching the pose first
     /// and settling the posture after keeps the solver's reach that of plain DLS.
     fn dls(&self, target: &Pose, q: Joints, p: &IkParams) -> Result<Joints, (f64, f64)> {
         let plain = self.descend(target, q, p, false)?;
-        if p.posture_gain <= 0.0 && self.limit_clearance(&plain) >= p.limit_margin {
+        if p.posture_gain <= 0.0 {
             return Ok(plain);
         }
         match self.descend(target, plain, p, true) {
@@ -433,14 +425,9 @@ impl Sawyer {
     }
 
     /// The joint motion the second descent projects onto the self-motion: towards home
-    /// ([`IkParams::posture_gain`]) and away from every limit nearer than
-    /// [`IkParams::limit_margin`].
+    /// ([`IkParams::posture_gain`]).
     fn null_pull(&self, q: &Joints, p: &IkParams) -> SVector<f64, DOF> {
-        SVector::<f64, DOF>::from_fn(|i, _| {
-            let from_lower = (p.limit_margin - (q[i] - self.lower[i])).max(0.0);
-            let from_upper = (p.limit_margin - (self.upper[i] - q[i])).max(0.0);
-            p.posture_gain * (self.home[i] - q[i]) + LIMIT_GAIN * (from_lower - from_upper)
-        })
+        SVector::<f64, DOF>::from_fn(|i, _| p.posture_gain * (self.home[i] - q[i]))
     }
 
     /// Damped-least-squares iterations from `q` (with the null-space pull if `settle`)
@@ -641,31 +628,6 @@ mod tests {
         };
         let q = s.ik(&home_pose(), &s.home(), &params).unwrap();
         assert!((0..DOF).all(|i| (q[i] - s.home()[i]).abs() < 1e-3));
-        solves_99_percent_of_reachable_poses(&s, &params);
-    }
-
-    #[test]
-    fn with_a_limit_margin_a_joint_at_its_limit_moves_off_it_and_the_tool_stays() {
-        let s = Sawyer::new();
-        // Where a policy drove the arm in an evaluation (tpg:4): j2 0.005 rad below its upper
-        // limit, one step before it reached it. A solution of its own pose, so plain DLS
-        // keeps it where it is.
-        let q = [0.2944, -0.6247, 3.0374, -1.1384, -0.8795, -1.1183, 0.4886];
-        let pose = s.tip_pose(&q);
-        let plain = s.ik(&pose, &q, &IkParams::default()).unwrap();
-        assert!((plain[2] - q[2]).abs() < 1e-9);
-        let margin = 0.3;
-        let params = IkParams {
-            limit_margin: margin,
-            ..IkParams::default()
-        };
-        let moved = s.ik(&pose, &q, &params).unwrap();
-        let clear = s.limit_clearance(&moved);
-        assert!(clear > margin - 0.05, "nearest limit {clear} rad away");
-        let reached = s.tip_pose(&moved);
-        assert!(reached.distance(&pose) < 1e-3 && reached.angle_to(&pose) < 1e-2);
-        // A solution already clear of every limit is left alone.
-        assert_eq!(s.ik(&pose, &moved, &params).unwrap(), moved);
         solves_99_percent_of_reachable_poses(&s, &params);
     }
 }

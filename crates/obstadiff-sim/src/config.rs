@@ -42,13 +42,6 @@ pub struct SimConfig {
     /// [0.15, −0.6, −0.25] – [1.1, 0.6, 0.8].
     pub workspace_min: [f64; 3],
     pub workspace_max: [f64; 3],
-    /// The arm's tracking IK moves a joint nearer than this to a limit away from it along
-    /// the self-motion, radians (`arm::IkParams::limit_margin`); 0 = plain DLS, whose
-    /// solutions follow the path, so a policy can drive the upper arm's roll (j2) into its
-    /// limit (a `joint_limit` failure) where the pose has solutions clear of it. 0: with
-    /// 0.3 for collection and evaluation the quick preset's closed loop was no better
-    /// (crate README, "IK limit margin").
-    pub ik_limit_margin_rad: f64,
 }
 
 impl Default for SimConfig {
@@ -73,7 +66,6 @@ impl Default for SimConfig {
             touch_distance_m: 0.01,
             workspace_min: [0.15, -0.6, -0.25],
             workspace_max: [1.1, 0.6, 0.8],
-            ik_limit_margin_rad: 0.0,
         }
     }
 }
@@ -108,9 +100,6 @@ impl SimConfig {
                 "workspace_min/workspace_max",
                 "min must be below max on every axis",
             );
-        }
-        if !(0.0..1.0).contains(&self.ik_limit_margin_rad) {
-            return bad("ik_limit_margin_rad", "must lie in [0, 1) radians");
         }
         Ok(())
     }

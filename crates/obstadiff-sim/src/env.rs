@@ -48,10 +48,7 @@ impl GreenhouseEnv {
         Ok(GreenhouseEnv {
             intrinsics: Intrinsics::d455_at(config.image_width, config.image_height),
             sensor: DepthSensor::from_config(&config),
-            ik: IkParams {
-                limit_margin: config.ik_limit_margin_rad,
-                ..IkParams::default()
-            },
+            ik: IkParams::default(),
             config,
             arm: Sawyer::new(),
             episode: None,
