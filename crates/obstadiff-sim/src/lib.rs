@@ -9,6 +9,8 @@
 //! - [`trials`]: the three training obstacle configurations × 30 target poses and the
 //!   TPG (20), OLG (21) and TAG (20) trial sets, deterministic and disjoint from training;
 //!   [`benchmark`]: each trial as evaluated, with a reachable target pose.
+//! - [`collection`]: the jobs of a demonstration collection (which scenes, target poses
+//!   and replay entries) and the recording of one.
 //! - [`camera`] / [`render`]: a wrist-mounted RealSense D455 model (640×480, published
 //!   field of view, range, stereo noise, dropout at thin structures and occlusion
 //!   edges), ray cast over a BVH of analytic primitives ([`geometry`], [`bvh`]), parallel
@@ -25,6 +27,7 @@
 pub mod arm;
 pub mod benchmark;
 pub mod bvh;
+pub mod collection;
 pub mod config;
 pub mod contact;
 pub mod detector;

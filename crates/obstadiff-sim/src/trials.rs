@@ -130,34 +130,6 @@ pub fn training_trial(
     )
 }
 
-/// `layout` as the teacher's plants may stand on another day: the row moved by up to
-/// `shift_m` along each horizontal axis and each plant turned about its stem by up to
-/// `yaw_rad`, uniformly, from `seed`. The species order, and so the configuration, stays.
-pub fn nudged_layout(
-    layout: ObstacleLayout,
-    seed: u64,
-    shift_m: f64,
-    yaw_rad: f64,
-) -> ObstacleLayout {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut offset = |r: f64| {
-        if r > 0.0 {
-            rng.random_range(-r..=r)
-        } else {
-            0.0
-        }
-    };
-    let shift = [
-        layout.shift[0] + offset(shift_m),
-        layout.shift[1] + offset(shift_m),
-    ];
-    ObstacleLayout {
-        order: layout.order,
-        shift,
-        yaw: layout.yaw.map(|y| y + offset(yaw_rad)),
-    }
-}
-
 /// `t` redrawn `redraw` times, from `seed = splitmix64(scene_seed ^ redraw · φ)`; `redraw
 /// = 0` is `t` itself. The same id, fruit orientation and variety; otherwise
 /// - OLG (the target stays where it is): the same scene seed and species order, a row
@@ -392,28 +364,6 @@ mod tests {
                 .iter()
                 .all(|s| (0..2).all(|k| s[k].abs() <= OLG_SHIFT_MAX[k]))
         );
-    }
-
-    #[test]
-    fn a_nudged_layout_keeps_its_species_order_within_the_bounds() {
-        let own = training_trial(1, 3, SEED).unwrap().spec.layout;
-        assert_eq!(nudged_layout(own, 5, 0.0, 0.0), own);
-        let mut seen = Vec::new();
-        for seed in 0..50 {
-            let l = nudged_layout(own, seed, 0.02, 0.5);
-            assert_eq!(l, nudged_layout(own, seed, 0.02, 0.5));
-            assert_eq!(l.order, own.order);
-            assert!(
-                (0..2).all(|k| (l.shift[k] - own.shift[k]).abs() <= 0.02),
-                "{l:?}"
-            );
-            assert!(
-                (0..3).all(|k| (l.yaw[k] - own.yaw[k]).abs() <= 0.5),
-                "{l:?}"
-            );
-            assert!(!seen.contains(&l), "seed {seed} repeats a layout");
-            seen.push(l);
-        }
     }
 
     #[test]

@@ -79,12 +79,6 @@ pub struct CollectConfig {
     /// onto the path. 0 = clean demonstrations.
     pub disturbance_m: f64,
     pub disturbance_rad: f64,
-    /// Draws after a scene's first stand in its obstacle configuration nudged: the row
-    /// moved by up to `layout_jitter_m` per horizontal axis and each plant turned by up to
-    /// `layout_jitter_rad` about its stem (`obstadiff_sim::trials::nudged_layout`; the
-    /// species order stays). 0 = the configuration as it is, as in the paper.
-    pub layout_jitter_m: f64,
-    pub layout_jitter_rad: f64,
     /// Clearance, metres, the alignment paths keep from every obstacle while the tool is
     /// more than 10 cm from the bottleneck pose (`PlannerParams::wide_margin`; the plan
     /// falls back to the planner's 12 mm where no path keeps it). 0.012 = 12 mm throughout.
@@ -104,8 +98,6 @@ impl Default for CollectConfig {
             plans_per_demo: 1,
             disturbance_m: 0.0,
             disturbance_rad: 0.0,
-            layout_jitter_m: 0.0,
-            layout_jitter_rad: 0.0,
             clearance_m: 0.012,
         }
     }
@@ -209,11 +201,9 @@ impl Config {
                 && (1..=32).contains(&c.plans_per_demo)
                 && (0.0..=0.1).contains(&c.disturbance_m)
                 && (0.0..=0.5).contains(&c.disturbance_rad)
-                && (0.0..=0.05).contains(&c.layout_jitter_m)
-                && (0.0..=std::f64::consts::PI).contains(&c.layout_jitter_rad)
                 && (0.012..=0.1).contains(&c.clearance_m),
             "collect.n_configs must be 1..={}, collect.poses_per_config 1..={}, collect.max_attempts ≥ 1, collect.draws_per_scene 1..=10, collect.plans_per_demo 1..=32, \
-             collect.disturbance_m 0..=0.1, collect.disturbance_rad 0..=0.5, collect.layout_jitter_m 0..=0.05, collect.layout_jitter_rad 0..=π, collect.clearance_m 0.012..=0.1",
+             collect.disturbance_m 0..=0.1, collect.disturbance_rad 0..=0.5, collect.clearance_m 0.012..=0.1",
             obstadiff_sim::trials::TRAIN_CONFIGS,
             obstadiff_sim::trials::TRAIN_POSES_PER_CONFIG
         );

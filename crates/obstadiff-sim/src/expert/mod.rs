@@ -22,16 +22,3 @@ pub enum ExpertError {
     #[error("{trial}: no valid plan or demonstration in {attempts} attempts")]
     GaveUp { trial: String, attempts: usize },
 }
-
-/// The training scene of replay entry `k` of `n` among `total` training scenes: spread
-/// evenly, wrapping round when the library is larger than the scene set.
-pub fn replay_scene_index(k: usize, n: usize, total: usize) -> usize {
-    if total == 0 {
-        return 0;
-    }
-    if n <= total {
-        k * total / n.max(1)
-    } else {
-        k % total
-    }
-}
