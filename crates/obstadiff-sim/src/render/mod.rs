@@ -7,9 +7,10 @@
 //! beyond its nearest hit. (A BVH walk cost ~1.5 µs per ray here; the tile lists are
 //! exact for primary rays and several times cheaper.)
 //!
-//! Colour: Lambertian shading under the scene's [`Illumination`] (direct light of the
-//! given colour temperature + diffuse sky light, exposure gain, sRGB-like gamma 1/2.2);
-//! thin leaf blades also transmit some light from behind. No cast shadows (a greenhouse's
+//! Colour: Lambertian shading under the scene's
+//! [`Illumination`](crate::scene::Illumination) (direct light of the given colour
+//! temperature + diffuse sky light, exposure gain, sRGB-like gamma 1/2.2); thin leaf
+//! blades also transmit some light from behind. No cast shadows (a greenhouse's
 //! light is mostly diffuse). Depth: z along the optical axis with the D455's range,
 //! stereo noise, dropout of thin structures and the stereo occlusion shadow on the left
 //! of near edges (the left imager is the depth reference, the right imager is `baseline`
@@ -17,9 +18,9 @@
 //! illumination changes RGB only.
 //!
 //! - [`camera`]: the D455's intrinsics, its mount and the depth sensor's parameters;
-//! - [`tiles`]: the per-tile candidate lists of the primary rays;
-//! - [`shading`]: the colour of a hit under the scene's light;
-//! - [`depth`]: the depth sensor's model applied to the rendered depth.
+//! - `tiles`: the per-tile candidate lists of the primary rays;
+//! - `shading`: the colour of a hit under the scene's light;
+//! - `depth`: the depth sensor's model applied to the rendered depth.
 
 use image::{ImageBuffer, Luma};
 use obstadiff_core::Pose;

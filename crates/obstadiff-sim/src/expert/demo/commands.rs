@@ -8,13 +8,12 @@ use rand_chacha::ChaCha8Rng;
 
 use super::DemoParams;
 use super::motion::time_parameterise;
-use super::record::{arrived_with_free_approach, attempt_seed};
-use crate::arm::IkParams;
+use super::record::{arrived_with_free_approach, attempt_seed, checker};
 use crate::config::SimConfig;
 use crate::env::GreenhouseEnv;
 use crate::expert::ExpertError;
 use crate::expert::bottleneck::Bottleneck;
-use crate::expert::planner::{Checker, plan};
+use crate::expert::planner::plan;
 use crate::trials::Trial;
 
 /// The expert's commands at test time (the reference row `--controller expert`): the
@@ -51,14 +50,7 @@ pub fn expert_commands(
     for attempt in 0..attempts {
         let mut rng = ChaCha8Rng::seed_from_u64(attempt_seed(seed, attempt));
         let path = {
-            let world = env.world().ok_or(crate::SimError::NoEpisode)?;
-            let checker = Checker {
-                world,
-                arm: env.arm(),
-                ik: IkParams::default(),
-                params: &p.planner,
-                wide_from: None,
-            };
+            let checker = checker(&env, &p)?;
             plan(&checker, &q0, &start, &b.pose, &mut rng)
         };
         if let Some(path) = path {
@@ -82,7 +74,7 @@ pub const EXPERT_ATTEMPTS_PER_MAX_ATTEMPT: usize = 4;
 
 /// Executes `commands` from home in `env`, then holds `b` until the tool settles (at most
 /// [`DemoParams::settle_steps`]); whether the arm got there without a violation and with
-/// joints from which the interaction approach is free ([`arrived_with_free_approach`]).
+/// joints from which the interaction approach is free (`arrived_with_free_approach`).
 fn arrives_with_free_approach(
     env: &mut GreenhouseEnv,
     trial: &Trial,

@@ -1,7 +1,7 @@
-//! Demonstrations recorded by executing the expert's commands through [`GreenhouseEnv`].
+//! Demonstrations recorded by executing the expert's commands through [`GreenhouseEnv`](crate::GreenhouseEnv).
 //!
-//! - Alignment ([`alignment_demo`]): home → the scene's [`bottleneck`] pose, planned by
-//!   [`plan`], time-parameterised at the control rate with a human-like speed profile
+//! - Alignment ([`alignment_demo`]): home → the scene's [`bottleneck`](crate::expert::bottleneck()) pose, planned by
+//!   [`plan`](crate::expert::plan), time-parameterised at the control rate with a human-like speed profile
 //!   (random peak speed and acceleration, sometimes a hesitation) capped so that no joint
 //!   exceeds [`DemoParams::joint_speed_fraction`] of the environment's velocity limit, plus
 //!   a small hand tremor that fades out before the goal. After the path the goal is held
@@ -25,10 +25,10 @@
 //! fruit — contact events below the violation limits — recorded as `contact_depth_m`); otherwise it is planned again from a new seed
 //! (at most [`DemoParams::max_attempts`] times), and the rejected attempts are counted.
 //!
-//! Files: [`motion`] (speed profile, tremor, disturbance, time parameterisation),
-//! [`record`] (recording rows while executing a planned motion, rejections),
-//! [`alignment`], [`interaction`] (the two demonstration kinds), [`commands`] (the
-//! expert's commands at test time).
+//! Files: `motion` (speed profile, tremor, disturbance, time parameterisation), `record`
+//! (recording rows while executing a planned motion, rejections), `alignment`,
+//! `interaction` (the two demonstration kinds), `commands` (the expert's commands at test
+//! time).
 
 use obstadiff_core::TargetState;
 use obstadiff_core::dataset::{Frames, PlannerCounts};
@@ -79,8 +79,8 @@ pub struct DemoParams {
     pub perturb_m: f64,
     pub perturb_rad: f64,
     /// Largest offset per axis (metres) and rotation about each axis (radians) of the slow
-    /// [`Disturbance`] added to executed alignment commands; the recorded actions stay the
-    /// undisturbed ones. 0 = none.
+    /// disturbance (`motion::Disturbance`) added to executed alignment commands; the
+    /// recorded actions stay the undisturbed ones. 0 = none.
     pub disturbance_m: f64,
     pub disturbance_rad: f64,
     /// Keep only executions that arrive with joints from which the interaction approach

@@ -125,6 +125,20 @@ pub(super) fn attempt_seed(seed: u64, attempt: usize) -> u64 {
     splitmix64(seed ^ (attempt as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))
 }
 
+/// The planner's collision checker in `env`'s running episode, with `p`'s settings.
+pub(super) fn checker<'a>(
+    env: &'a GreenhouseEnv,
+    p: &'a DemoParams,
+) -> Result<Checker<'a>, ExpertError> {
+    Ok(Checker {
+        world: env.world().ok_or(crate::SimError::NoEpisode)?,
+        arm: env.arm(),
+        ik: IkParams::default(),
+        params: &p.planner,
+        wide_from: None,
+    })
+}
+
 /// Plans and executes one motion from the current state of `env` to `goal`, recording
 /// rows into `rec` when given; the observation at the end, or a rejection.
 pub(super) fn drive(
@@ -139,14 +153,7 @@ pub(super) fn drive(
     let q0 = env.joints().ok_or(crate::SimError::NoEpisode)?;
     let start = obs.ee_pose;
     let path = {
-        let world = env.world().ok_or(crate::SimError::NoEpisode)?;
-        let checker = Checker {
-            world,
-            arm: env.arm(),
-            ik: IkParams::default(),
-            params: &p.planner,
-            wide_from: None,
-        };
+        let checker = checker(env, p)?;
         let w = p.planner.rotation_weight;
         (0..p.plans_per_attempt.max(1))
             .filter_map(|_| plan(&checker, &q0, &start, goal, rng))

@@ -8,8 +8,7 @@ use super::*;
 use crate::config::SimConfig;
 use crate::env::GreenhouseEnv;
 use crate::expert::bottleneck::{Bottleneck, approach_is_free};
-use crate::trials::Trial;
-use crate::trials::training_trial;
+use crate::trials::{Trial, training_trial};
 
 fn tiny() -> SimConfig {
     SimConfig {
