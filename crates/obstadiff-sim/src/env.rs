@@ -7,10 +7,10 @@ use obstadiff_core::env::{Environment, Event, Observation, StepResult, TrialId, 
 
 use crate::SimError;
 use crate::arm::{DOF, IkParams, Joints, Sawyer, joint_gap};
-use crate::camera::{DepthSensor, Intrinsics};
 use crate::config::SimConfig;
 use crate::contact::{self, Contacts};
 use crate::noise::splitmix64;
+use crate::render::camera::{DepthSensor, Intrinsics};
 use crate::render::{Frame, render};
 use crate::scene::{Role, Scene};
 use crate::trials::Trial;
@@ -48,10 +48,7 @@ impl GreenhouseEnv {
         Ok(GreenhouseEnv {
             intrinsics: Intrinsics::d455_at(config.image_width, config.image_height),
             sensor: DepthSensor::from_config(&config),
-            ik: IkParams {
-                limit_margin: config.ik_limit_margin_rad,
-                ..IkParams::default()
-            },
+            ik: IkParams::default(),
             config,
             arm: Sawyer::new(),
             episode: None,

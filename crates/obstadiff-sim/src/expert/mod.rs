@@ -7,9 +7,7 @@ pub mod demo;
 pub mod planner;
 
 pub use bottleneck::{Bottleneck, CAMERA_STANDOFF_M, bottleneck};
-pub use demo::{
-    Demo, DemoInfo, DemoParams, alignment_demo, expert_commands, interaction_demo, takeover_demo,
-};
+pub use demo::{Demo, DemoInfo, DemoParams, alignment_demo, expert_commands, interaction_demo};
 pub use planner::{PlannedPath, PlannerParams, plan};
 
 /// Errors of the demonstrator.
@@ -23,17 +21,4 @@ pub enum ExpertError {
     NoSegmentation,
     #[error("{trial}: no valid plan or demonstration in {attempts} attempts")]
     GaveUp { trial: String, attempts: usize },
-}
-
-/// The training scene of replay entry `k` of `n` among `total` training scenes: spread
-/// evenly, wrapping round when the library is larger than the scene set.
-pub fn replay_scene_index(k: usize, n: usize, total: usize) -> usize {
-    if total == 0 {
-        return 0;
-    }
-    if n <= total {
-        k * total / n.max(1)
-    } else {
-        k % total
-    }
 }
