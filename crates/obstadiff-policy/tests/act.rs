@@ -212,6 +212,7 @@ const OVERFIT: TwoDemos = TwoDemos {
 /// 300 epochs, 0.047/0.045 at 200. At batch 4 the same error stayed 0.08–0.18 up to 150
 /// epochs (the step noise of a constant lr 1e-3).
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn tiny_act_overfits_two_demonstrations() {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
@@ -249,6 +250,7 @@ fn tiny_act_overfits_two_demonstrations() {
 /// Five epochs: the loss falls at least 5×, every run file is written, a resumed run
 /// continues the log, a changed config is named.
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn training_falls_writes_its_files_and_resumes() {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();
@@ -286,6 +288,7 @@ fn training_falls_writes_its_files_and_resumes() {
 /// are not flex's: the loss falls 4.4× in these 5 epochs (flex's draw: ≥ 5×); a path that
 /// left weights untrained would leave it where it is, hence the bound of 2×.
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn act_trains_on_another_device() {
     let _turn = device_turn();
     let (config, data) = (tiny(H, W), DEMOS.tob_set());
@@ -316,6 +319,7 @@ fn act_trains_on_another_device() {
 
 /// ACT(RGB): a three-channel training set and an RGB policy input.
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn act_rgb_trains_on_a_three_channel_set_and_predicts_from_rgb_frames() {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();

@@ -84,11 +84,13 @@ fn overfits(data: &TrainingSet, policy: &PolicyConfig) {
 }
 
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn dp_rgb_overfits_two_demonstrations() {
     overfits(&DEMOS.rgb_set(), &dp_policy(ImageInput::Rgb));
 }
 
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn dp_tob_overfits_two_demonstrations() {
     overfits(&DEMOS.tob_set(), &dp_policy(ImageInput::Tob));
 }

@@ -325,6 +325,7 @@ fn enum_seam_keeps_checkpoint_names() {
 /// condition is `T_o · (8·base + 7)` wide, one epoch of training writes a checkpoint, and
 /// the loaded policy plans from RGB-D frames (RGB resized from the camera, TOB depth).
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn dp_rgbd_trains_one_epoch_and_plans_from_frames() {
     let _turn = device_turn();
     use obstadiff_core::policy::{ObsHistory, Policy};

@@ -105,6 +105,7 @@ fn fit_two_demonstrations_on(
 /// within 0.1 of the demonstrated positions (the x ramp spans [−1, 1], the episodes differ
 /// by 0.5 in y, so a sample that follows the wrong demonstration is ≥ 0.5 off).
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn tiny_policy_overfits_two_demonstrations() {
     let (ratio, errors) = fit_two_demonstrations(&overfit_policy());
     assert!(ratio >= 10.0, "loss fell only {ratio}×");
@@ -117,6 +118,7 @@ fn tiny_policy_overfits_two_demonstrations() {
 /// The same with the chunks relative to the latest observed pose: training converts them,
 /// sampling converts them back, and the samples must land on the same base-frame poses.
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn tiny_policy_overfits_two_demonstrations_in_the_end_effector_frame() {
     let policy = PolicyConfig {
         action_frame: ActionFrame::EndEffector,
@@ -135,6 +137,7 @@ fn tiny_policy_overfits_two_demonstrations_in_the_end_effector_frame() {
 /// poses' values, so training subtracts the latest observed values, sampling adds them
 /// back, and the samples must land on the demonstrated values as the pose policies' do.
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn tiny_policy_overfits_two_demonstrations_with_joint_offset_actions() {
     let policy = PolicyConfig {
         action_frame: ActionFrame::JointOffsets,
@@ -215,6 +218,7 @@ fn joint_only_demos() -> (TrainingSet, impl Fn(usize) -> ObsHistory) {
 /// alone: within 0.25. (This asks which demonstration is followed; the overfit tests' 0.1
 /// is their precision criterion. Measured: 0.113 / 0.110.)
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn a_policy_observing_joints_tells_apart_what_only_the_joints_show() {
     let policy = PolicyConfig {
         observed_joints: 2,
@@ -451,6 +455,7 @@ fn the_observed_quaternion_sign_does_not_change_the_chunk() {
 }
 
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn training_resumes_after_the_last_finished_epoch() {
     let _turn = device_turn();
     let dir = tempfile::tempdir().unwrap();

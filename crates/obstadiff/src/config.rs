@@ -276,7 +276,10 @@ mod tests {
         assert_eq!(c.switch.image_width, 320.0);
         assert_eq!(q.switch.image_height, f64::from(q.sim.image_height));
         let e = Config::load("quick", &["switch.image_width=320".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("set sim.image_width instead"), "{e:#}");
+        assert!(
+            format!("{e:#}").contains("set sim.image_width instead"),
+            "{e:#}"
+        );
     }
 
     #[test]

@@ -24,10 +24,10 @@ use obstadiff_sim::{BenchmarkTrial, GreenhouseEnv, Trial, World, benchmark_trial
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::files::{save_png, write_text};
 use crate::config::Config;
-use obstadiff_runtime::{Ending, EpisodeLog, Runtime, RuntimeParams};
+use crate::files::{save_png, write_text};
 use crate::{charts, report, scene_view};
+use obstadiff_runtime::{Ending, EpisodeLog, Runtime, RuntimeParams};
 
 /// What to evaluate and where the results go.
 pub struct EvalJob<'a> {

@@ -167,8 +167,18 @@ pub fn table_md(rows: &[Summary]) -> String {
 /// Table 1 as CSV, one row per method.
 pub fn table_csv(rows: &[Summary]) -> Result<String> {
     let header = [
-        "method", "tpg_tsr", "olg_tsr", "tag_tsr", "mean_tsr", "tpg_ocr", "olg_ocr", "tag_ocr",
-        "mean_ocr", "tct_s", "smooth_1e4", "n",
+        "method",
+        "tpg_tsr",
+        "olg_tsr",
+        "tag_tsr",
+        "mean_tsr",
+        "tpg_ocr",
+        "olg_ocr",
+        "tag_ocr",
+        "mean_ocr",
+        "tct_s",
+        "smooth_1e4",
+        "n",
     ];
     csv_text(
         &header,
@@ -231,7 +241,8 @@ mod tests {
 
     #[test]
     fn trials_csv_has_header_and_empty_cells() {
-        let csv = trials_csv(&[trial("tpg", 0, true, false), trial("tag", 1, false, true)]).unwrap();
+        let csv =
+            trials_csv(&[trial("tpg", 0, true, false), trial("tag", 1, false, true)]).unwrap();
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], TRIALS_HEADER.join(","));
         assert_eq!(

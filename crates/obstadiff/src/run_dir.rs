@@ -14,8 +14,8 @@ use obstadiff_policy::resnet::ImageInput;
 use obstadiff_policy::train::EpochLog;
 use serde::{Deserialize, Serialize};
 
-use crate::files::write_text;
 use crate::config::Config;
+use crate::files::write_text;
 
 /// The learned alignment policies of Table 1.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]

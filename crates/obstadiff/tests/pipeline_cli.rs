@@ -67,9 +67,10 @@ fn train_tiny(data: &Path, run: &Path, extra: &[&str]) {
 }
 
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn collect_train_and_evaluate_three_trials() {
     let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path();
+    let root = tmp.path().to_path_buf();
     let (data, run, eval) = (root.join("data"), root.join("run"), root.join("eval"));
 
     let mut args = vec!["collect", "--quiet", "--set", "collect.n_replay=0"];
@@ -177,9 +178,10 @@ const TINY_ACT: [&str; 12] = [
 ];
 
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn reproduce_trains_and_evaluates_every_method_then_reuses_them() {
     let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path();
+    let root = tmp.path().to_path_buf();
     // Collected first at the full episode timeout; reproduce then finds the dataset done.
     let mut args = vec!["collect", "--quiet", "--set", "collect.n_replay=0"];
     args.extend(TINY);

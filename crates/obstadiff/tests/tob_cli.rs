@@ -68,7 +68,7 @@ fn read_npy_f32(path: &Path) -> (String, Vec<f32>) {
 #[test]
 fn tob_command_writes_tensor_state_and_panel() {
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
+    let dir = tmp.path().to_path_buf();
     write_frame(&dir);
     let out = dir.join("out");
     let res = run_tob(
@@ -113,7 +113,7 @@ fn tob_command_writes_tensor_state_and_panel() {
 #[test]
 fn bad_input_gives_one_line_naming_the_file() {
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
+    let dir = tmp.path().to_path_buf();
     write_frame(&dir);
     let out = dir.join("out");
 
@@ -145,7 +145,7 @@ fn bad_input_gives_one_line_naming_the_file() {
 fn tob_command_on_the_bundled_example_frame() {
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/frame");
     let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path();
+    let out = tmp.path().to_path_buf();
     let res = run_tob(&example, &out, &[]);
     assert!(
         res.status.success(),
@@ -172,7 +172,7 @@ fn tob_command_on_the_bundled_example_frame() {
 #[test]
 fn sim_render_output_is_a_tob_input() {
     let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path();
+    let out = tmp.path().to_path_buf();
     let res = obstadiff()
         .args([
             "sim", "render", "--trial", "olg:4", "--width", "96", "--height", "72", "--out",

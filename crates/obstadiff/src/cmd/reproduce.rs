@@ -20,11 +20,11 @@ use obstadiff_core::env::Setting;
 
 use crate::charts::{Curve, line_chart, rate_bars};
 use crate::cmd::eval::{Controller, eval_run};
-use crate::files::write_text;
 use crate::cmd::train::train_run;
 use crate::collect::collect;
 use crate::config::Config;
 use crate::eval::trial_ids;
+use crate::files::write_text;
 use crate::report::{table_csv, table_md};
 use crate::run_dir::{Method, RunDir};
 

@@ -30,6 +30,7 @@ fn small() -> Config {
 }
 
 #[test]
+#[ignore = "slow tier: cargo test --workspace -- --ignored"]
 fn interrupted_collection_resumes_and_every_demo_is_clean() {
     let cfg = small();
     let tmp = tempfile::tempdir().unwrap();

@@ -133,9 +133,9 @@ mod tests {
     fn expert_reaches_the_bottleneck_through_the_runtime() {
         use crate::config::Config;
         use crate::eval::runtime_params;
-        use obstadiff_runtime::Runtime;
         use obstadiff_core::ReplayLibrary;
         use obstadiff_core::env::Event;
+        use obstadiff_runtime::Runtime;
         use obstadiff_sim::detector::{DetectorConfig, SimDetector};
         use obstadiff_sim::expert::{DemoParams, bottleneck, expert_commands};
         use obstadiff_sim::{GreenhouseEnv, Sawyer, World, trial};
