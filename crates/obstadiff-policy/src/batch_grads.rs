@@ -2,7 +2,7 @@
 //!
 //! burn-flex 0.22.1 runs element-wise ops (GroupNorm's arithmetic, Mish, the loss) on the
 //! calling thread and only convolutions and matrix products on its rayon pool, which left
-//! about half of a training step on one core (profile in the crate README). Each part runs
+//! about half of a training step on one core (profile in docs/performance.md). Each part runs
 //! its forward and backward pass on a fork of the model (`Module::fork`: its own autodiff
 //! graph, as burn serialises the backward passes of one graph). A part's loss is
 //! weighted by its share of the batch, so the summed gradients are those of the whole
@@ -11,7 +11,7 @@
 //! The parts are tasks of the same rayon pool as burn's kernels, not threads of their own:
 //! two part threads beside a pool of one thread per core kept twice as many threads busy
 //! as there are cores, and on 2 cores the pool tasks train 16–18 % more samples per second
-//! (crate README). A part's backward pass holds only its own graph's lock while its kernels
+//! (docs/performance.md). A part's backward pass holds only its own graph's lock while its kernels
 //! wait on the pool, so the other part, if stolen onto that thread, never waits for it.
 
 use burn::module::{Module, ModuleVisitor, Param};

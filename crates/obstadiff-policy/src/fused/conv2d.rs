@@ -4,7 +4,7 @@
 //! burn-flex 0.22.1 runs a conv2d as a direct 3-D convolution, and its weight gradient as
 //! another convolution with batch and channels swapped (a kernel the size of the output
 //! map), which made the image encoders about half of a quick-preset training step at 48×64
-//! (crate README). Here the forward is `out_n [C_out, P] = W [C_out, K] · col_n [K, P]`
+//! (docs/performance.md). Here the forward is `out_n [C_out, P] = W [C_out, K] · col_n [K, P]`
 //! with `col_n` the sample's im2col (`K = C_in·kh·kw` rows in the weight's order, `P` output
 //! positions); the backward is `dW = Σ_n dY_n · col_nᵀ`, `db = Σ_n Σ_p dY_n` and
 //! `dx_n = col2im(Wᵀ · dY_n)`, the im2col recomputed from the saved input. Samples run in

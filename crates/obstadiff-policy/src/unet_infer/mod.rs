@@ -28,13 +28,13 @@
 //! (4 × 1280 × 256: 58 vs 116 µs; 4 × 10240 × 2048: 4.4 vs 8.6 ms). It runs on one thread:
 //! `gemm`'s own split of the row-major products over the two cores gained ~13 % per step,
 //! less than the panels on one core, and splitting the panels over two rayon tasks gave
-//! nothing beyond the noise on this shared 2-core machine (figures in the crate README);
+//! nothing beyond the noise on this shared 2-core machine (figures in docs/performance.md);
 //! a second thread also competes with the runtime's other work.
 //!
 //! With `policy.inference_weights = "f16"` the convolution panels hold half floats and the
 //! products run [`half_gemm`](crate::half_gemm)'s kernel: the quick U-Net's 15.8 MB of convolution weights,
 //! more than the L3 this machine shares, become 7.9 MB, and a step takes about half the
-//! time (crate README). FiLM and step-embedding weights stay `f32`: they run once per
+//! time (docs/performance.md). FiLM and step-embedding weights stay `f32`: they run once per
 //! re-plan or scheduler.
 //!
 //! The files: `panels.rs` (the panels and their product), `buffers.rs` (recycled buffers,
